@@ -73,7 +73,7 @@ _FORCE_FLOOR = 1e-30  # keeps 0 / 0 out of a zero-lift fixed point
 
 def gas_volume(gas_moles: Any, temperature_k: Any, pressure_pa: Any) -> Any:
     """Volume [m^3] of the lifting gas at ambient p and T: ``n R T / p`` (ideal gas, zero
-    superpressure; PHYSICS.md 9). NumPy or JAX arrays (only arithmetic)."""
+    superpressure; physics note 9). NumPy or JAX arrays (only arithmetic)."""
     return gas_moles * R_UNIVERSAL * temperature_k / pressure_pa
 
 

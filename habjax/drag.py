@@ -4,7 +4,7 @@ An ascent-drag law is a PyTree: its Python type picks the formula (static: part 
 compiled program, like a diffrax solver) and its numbers are array leaves (vmappable,
 perturbed by the ensemble, fitted by ``eqx.partition``). Every law has
 ``cd(reynolds, mach)`` and ``cd_re(reynolds, mach)`` (``Cd * Re``, finite at Re = 0, what
-the drag force uses). The laws (PHYSICS.md section 3):
+the drag force uses). The laws (physics note 3):
 
 * :class:`CrisisCd` ``(cd_subcritical, cd_supercritical, log10_re_critical,
   width_decades)``: a drag crisis in log10(Re) (:func:`crisis_cd`);
@@ -19,7 +19,7 @@ the drag force uses). The laws (PHYSICS.md section 3):
 
 Below Re ~ 1e3 a balloon is a sphere in viscous flow: every law is joined to the sphere's
 Stokes / Oseen / Schiller-Naumann Cd over Re 316-3162, which keeps the drag Stokes-like,
-not zero, as the relative speed goes to 0; the Mach factor (PHYSICS.md section 4)
+not zero, as the relative speed goes to 0; the Mach factor (physics note 4)
 multiplies the result. A law only says its Cd above Re ~ 1e3 (``high_cd``).
 
 Adding a drag law (one class and its test). Say a balloon whose Cd falls as a power of
@@ -45,7 +45,7 @@ it above Re 1e4 (``tests/test_vehicle.py::test_a_new_law_is_one_class``). To off
 name on the command line, add it to :func:`drag_law`.
 
 Decision on the seed: ASTRA's linear ramp is replaced by a smoothstep in log10(Re) over
-the same interval (same end values, C1; PHYSICS.md section 1).
+the same interval (same end values, C1; physics note 1).
 """
 
 from __future__ import annotations
@@ -119,7 +119,7 @@ __all__ = [
 ]
 
 BALLOON_MODELS = ("constant", "fitted", "ultra-low", "astra", "sphere")
-# CUSF burst calculator / seed "published research" band 0.25-0.30 (PHYSICS.md 3): the
+# CUSF burst calculator / seed "published research" band 0.25-0.30 (physics note 3): the
 # default Cd of the constant law.
 BALLOON_CD_ASCENT_DEFAULT = 0.27
 # The seed's "ultra-low drag" ascending-balloon Cd for 1e4 < Re < 2e5.

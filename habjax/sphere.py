@@ -2,7 +2,7 @@
 
 Pure ``jax.numpy`` functions of arrays: they broadcast, and are safe under ``jit``,
 ``vmap`` and ``grad`` everywhere, including Reynolds number 0 and relative speed 0.
-Every regime switch is a C1 smoothstep blend (PHYSICS.md section 1), in log10(Re) for
+Every regime switch is a C1 smoothstep blend (physics note 1), in log10(Re) for
 Reynolds edges and in Ma for Mach edges; no Python ``if`` touches a traced value.
 :mod:`habjax.drag` builds the balloon's ascent-drag laws and the drag force on these.
 
@@ -13,14 +13,15 @@ continuous and differentiable at ``v_rel = 0``. Functions ending in ``_re`` retu
 ``Cd * Re``; the plain ones return ``Cd``, whose Re is floored at :data:`RE_MIN`
 (so ``Cd(0) = 24 / RE_MIN = 2.4e13``, large but finite, also in float32).
 
-Sources (seed = ``../shared/seed/000_1c741bca4c648ebc.txt``):
+Sources (seed = the aerodynamics specification habjax was written from; "physics note N"
+is item N of the README's "Physics notes"):
 
 * sphere curve: seed "Empirical Correlations" (``"standard"``) and "Enhanced Drag
-  Model" (``"enhanced"``), as decided in PHYSICS.md section 2;
+  Model" (``"enhanced"``), as decided in physics note 2;
 * Mach factor: seed "Compressibility Corrections" and the enhanced model's
-  ``_apply_mach_correction``, PHYSICS.md section 4;
-* roughness: seed "Surface Roughness Effects" (exp(-5 k/D), 1 + 20 k/D), PHYSICS.md
-  section 5.
+  ``_apply_mach_correction``, physics note 4;
+* roughness: seed "Surface Roughness Effects" (exp(-5 k/D), 1 + 20 k/D), physics
+  note 5.
 
 Decisions on the seed's contradictions (each also stated where it is implemented):
 
@@ -166,7 +167,7 @@ def mach_number(speed_m_s: ArrayLike, speed_of_sound_m_s: ArrayLike) -> Array:
 
 
 def roughness_shift(roughness: ArrayLike) -> Array:
-    """Factor ``exp(-5 k/D)`` [-] on the critical Reynolds numbers (seed, PHYSICS.md 5).
+    """Factor ``exp(-5 k/D)`` [-] on the critical Reynolds numbers (seed, physics note 5).
 
     ``roughness`` is the relative roughness k/D [-], clipped at 0 (k/D = 0 gives exactly
     1, i.e. the smooth curve).
@@ -176,7 +177,7 @@ def roughness_shift(roughness: ArrayLike) -> Array:
 
 
 def roughness_factor(roughness: ArrayLike) -> Array:
-    """Factor ``1 + 20 k/D`` [-] on the post-crisis Cd (seed, PHYSICS.md 5); k/D >= 0."""
+    """Factor ``1 + 20 k/D`` [-] on the post-crisis Cd (seed, physics note 5); k/D >= 0."""
     r = jnp.maximum(jnp.asarray(roughness), 0.0)
     return 1.0 + _ROUGH_SUPER * r
 
@@ -194,7 +195,7 @@ def _low_re_cd_re(reynolds: Array, x: Array) -> Array:
 
 
 def sphere_high_cd(reynolds: Array, x: Array, roughness: Array, variant: str) -> Array:
-    """Cd above Re ~ 1e3: subcritical plateau, drag crisis, post-crisis (PHYSICS.md 2, 5).
+    """Cd above Re ~ 1e3: subcritical plateau, drag crisis, post-crisis (physics notes 2, 5).
 
     Roughness moves every crisis edge by ``exp(-5 k/D)`` (equivalently log10(Re) is
     shifted up by ``5 k/D log10(e)``) and multiplies the post-crisis Cd by ``1 + 20 k/D``.
@@ -238,7 +239,7 @@ def _cd_incompressible(re: Array, roughness: Array, variant: str) -> tuple[Array
 
 
 def _compressible(cd_scaled: Array, scale: Array, mach: Array, mach_model: str) -> Array:
-    """``Cd(Ma) * scale`` from ``cd_scaled = Cd(0) * scale`` (PHYSICS.md section 4).
+    """``Cd(Ma) * scale`` from ``cd_scaled = Cd(0) * scale`` (physics note 4).
 
     With ``scale = 1`` this is Cd; with ``scale = Re`` it is Cd*Re, exact and smooth down
     to Re = 0 because every absolute Cd term (transonic rise, wave drag) enters times Re.
@@ -292,7 +293,7 @@ def mach_factor(
     model: str = "prandtl-glauert",
     cd_incompressible: ArrayLike | None = None,
 ) -> Array:
-    """Compressibility factor ``Cd(Ma) / Cd(0)`` [-] (PHYSICS.md section 4).
+    """Compressibility factor ``Cd(Ma) / Cd(0)`` [-] (physics note 4).
 
     ``mach`` [-] (clipped at 0); ``model`` one of :data:`MACH_MODELS`. The factor is
     exactly 1 below Ma 0.3, finite and C1 on any Ma >= 0 (see :func:`_compressible`
@@ -326,7 +327,7 @@ def sphere_cd_re(
     roughness: ArrayLike = 0.0,
     mach_model: str = "prandtl-glauert",
 ) -> Array:
-    """Product ``Cd * Re`` [-] of a sphere (PHYSICS.md sections 2, 4, 5); 24 at Re = 0.
+    """Product ``Cd * Re`` [-] of a sphere (physics notes 2, 4, 5); 24 at Re = 0.
 
     Same curve as :func:`sphere_cd` (see there), times Re, computed so that it is finite
     and smooth down to Re = 0 (Stokes: ``Cd Re -> 24``); use it for the drag force.
@@ -346,7 +347,7 @@ def sphere_cd(
     variant: str = "enhanced",
     mach_model: str = "prandtl-glauert",
 ) -> Array:
-    """Sphere drag coefficient Cd [-] of Re, Ma and roughness (PHYSICS.md 2, 4, 5).
+    """Sphere drag coefficient Cd [-] of Re, Ma and roughness (physics notes 2, 4, 5).
 
     Regimes, joined by smoothstep blends in log10(Re) (C1):
 

@@ -112,7 +112,7 @@ class Terrain(eqx.Module):
             h10, h11 = h[i + 1, j].astype(dtype), h[i + 1, j1].astype(dtype)
         else:
             # One 2x2 block per point: under vmap a single gather, far cheaper on CPU
-            # than four corner gathers (PERFORMANCE.md).
+            # than four corner gathers (measured: benchmarks/bench_terrain.py).
             blk = lax.dynamic_slice(h, (i, j), (2, 2)).astype(dtype)
             h00, h01, h10, h11 = blk[0, 0], blk[0, 1], blk[1, 0], blk[1, 1]
         # A node next to a void (or the grid's edge) keeps its own value: a zero weight
