@@ -212,6 +212,54 @@ def _reverse(params: Params, bound_s: jax.Array, env: Env, cfg: Config, n_max: i
     return bufs, last, s[7]
 
 
+#: The packed batch's columns (:meth:`BatchEngine._columns`), units in the names:
+#: ``launch_time_s`` since the winds' epoch, ``top_alt_m`` the burst (standard) or float
+#: (float) altitude, ``float_stop_s`` seconds after launch (inf: never), ``max_flight_s``
+#: the flight's own time bound.
+COLUMNS = (
+    "lat_deg",
+    "lon_deg",
+    "alt_m",
+    "launch_time_s",
+    "ground_alt_m",
+    "ascent_rate_m_s",
+    "top_alt_m",
+    "descent_rate_m_s",
+    "float_stop_s",
+    "max_flight_s",
+)
+
+
+def unpack_params(profile: str, cols: jax.Array) -> Params:
+    """The engine's :class:`~habjax.state.Params` of a packed batch (traced: inside the
+    compiled programs). The profile is the vehicle's type (:mod:`habjax.vehicle`;
+    reverse flies the ascent); no wind error, member 0."""
+    c = {name: cols[:, j] for j, name in enumerate(COLUMNS)}
+    size = cols.shape[0]
+    vehicle: Vehicle
+    if profile == "float":
+        vehicle = FloatRates(c["ascent_rate_m_s"], c["top_alt_m"])
+    else:
+        vehicle = Rates(c["ascent_rate_m_s"], c["top_alt_m"], c["descent_rate_m_s"])
+    z = jnp.zeros((size,), cols.dtype)
+    return Params(
+        launch_lat_deg=c["lat_deg"],
+        launch_lon_deg=c["lon_deg"],
+        launch_alt_m=c["alt_m"],
+        launch_time_s=c["launch_time_s"],
+        ground_alt_m=c["ground_alt_m"],
+        vehicle=vehicle,
+        start_phase=jnp.full((size,), ASCENT, jnp.int32),
+        float_stop_s=c["float_stop_s"],
+        max_flight_time_s=c["max_flight_s"],
+        wind_error_sigma_m_s=z,
+        wind_error_tau_s=z + 21600.0,
+        wind_error_length_m=z + 3000.0,
+        member=jnp.zeros((size,), jnp.int32),
+        key=jnp.zeros((size, 2), jnp.uint32),
+    )
+
+
 class BatchEngine:
     """Compiled batched flights over one wind field (see the module docstring).
 
@@ -260,11 +308,14 @@ class BatchEngine:
         # The forward programs take the wind field's arrays as arguments (never baked
         # into the program) through plain jax.jit: its C++ dispatch is the fast path.
         self._env_dyn, env_static = eqx.partition(self.env, eqx.is_array)
-        self._programs = {p: self._forward(self.cfgs[p], env_static) for p in ("standard", "float")}
+        self._programs = {
+            p: self._forward(p, self.cfgs[p], env_static) for p in ("standard", "float")
+        }
 
-    def _forward(self, cfg: Config, env_static: Any) -> tuple[Any, Any, Any]:
+    def _forward(self, profile: str, cfg: Config, env_static: Any) -> tuple[Any, Any, Any]:
         """(start, more, settle) jitted for one profile's Config (one compilation per
-        batch size each; ``settle`` only runs on terrain)."""
+        batch size each; ``settle`` only runs on terrain). Each takes the batch as the
+        packed ``(B, len(COLUMNS))`` array of :meth:`_columns` (one transfer per call)."""
         k = self.chunk_steps
 
         # The state crosses the host boundary as one (B, n) array (ravel_pytree of a
@@ -277,29 +328,31 @@ class BatchEngine:
         def unpack(flat: jax.Array) -> State:
             return jax.vmap(unravel[0])(flat)
 
-        def start(env_dyn: Any, params: Params) -> jax.Array:
+        def start(env_dyn: Any, cols: jax.Array) -> jax.Array:
             self.compiles += 1
+            params = unpack_params(profile, cols)
             s0 = _init(params, eqx.combine(env_dyn, env_static), cfg)
             if not unravel:  # the layout of one member's State (shapes and dtypes)
                 unravel.append(ravel_pytree(jax.tree.map(lambda x: x[0], s0))[1])
             return pack(s0)
 
-        def more(env_dyn: Any, flat: jax.Array, params: Params) -> tuple:
+        def more(env_dyn: Any, flat: jax.Array, cols: jax.Array) -> tuple:
             self.compiles += 1
+            params = unpack_params(profile, cols)
             final, traj = _more(unpack(flat), params, eqx.combine(env_dyn, env_static), cfg, k)
             return pack(final), traj, _status(final, params)
 
-        def settle(env_dyn: Any, flat: jax.Array, params: Params) -> tuple:
+        def settle(env_dyn: Any, flat: jax.Array, cols: jax.Array) -> tuple:
             self.compiles += 1
+            params = unpack_params(profile, cols)
             return _settle(unpack(flat), params, eqx.combine(env_dyn, env_static), cfg)
 
         return jax.jit(start), jax.jit(more), jax.jit(settle)
 
-    def _traced(
-        self, params: Params, bound_s: jax.Array, env: Env, cfg: Config, reverse: bool
-    ) -> tuple:
+    def _traced(self, cols: jax.Array, env: Env, cfg: Config, reverse: bool) -> tuple:
         self.compiles += 1
-        return _reverse(params, bound_s, env, cfg, self.n_max)
+        params = unpack_params("reverse", cols)
+        return _reverse(params, params.max_flight_time_s, env, cfg, self.n_max)
 
     # --- host side ------------------------------------------------------------------
 
@@ -310,59 +363,54 @@ class BatchEngine:
                 return size
         return self.batch_sizes[-1]
 
-    def _params(
-        self, rows: Sequence[FlightRow], size: int, reverse: bool = False
-    ) -> tuple[Params, np.ndarray]:
+    def _columns(self, rows: Sequence[FlightRow], size: int, reverse: bool = False) -> np.ndarray:
+        """The batch as one ``(size, len(COLUMNS))`` array of the engine's dtype (the
+        rows' runtime values in :data:`COLUMNS` order, padded with the first row): what
+        the compiled programs take (:func:`unpack_params` builds the Params inside)."""
         profile = rows[0].profile
-        f = self.dtype
-        padded = list(rows) + [rows[0]] * (size - len(rows))
-        col = lambda name: np.array([getattr(r, name) for r in padded], np.float64)
+        n = len(rows)
+        raw = np.array(
+            [
+                (
+                    r.lat_deg,
+                    r.lon_deg,
+                    r.alt_m,
+                    r.launch_posix_s,
+                    r.ground_alt_m,
+                    r.ascent_rate_m_s,
+                    r.float_alt_m if profile == "float" else r.burst_alt_m,
+                    r.descent_rate_m_s,
+                    r.stop_posix_s,
+                )
+                for r in rows
+            ],
+            np.float64,
+        ).reshape(n, 9)
+        launch = raw[:, 3]
+        out = np.empty((size, len(COLUMNS)), np.float64)
+        out[:n, :3] = raw[:, :3]
+        out[:n, 1] = (raw[:, 1] + 180.0) % 360.0 - 180.0
         epoch = self.winds.epoch_posix_s if self.time_range is not None else None
-        launch = col("launch_posix_s")
-        launch_rel = launch - epoch if epoch is not None else np.zeros(size)
-        stop = col("stop_posix_s") - launch
+        out[:n, 3] = launch - epoch if epoch is not None else 0.0
+        out[:n, 4:8] = raw[:, 4:8]
+        out[:n, 8] = raw[:, 8] - launch if profile == "float" else np.inf
         if self.time_range is not None and reverse:
-            bound = np.minimum(launch - self.time_range[0], self.max_flight_s)
+            out[:n, 9] = np.minimum(launch - self.time_range[0], self.max_flight_s)
         elif self.time_range is not None:
-            bound = np.minimum(self.time_range[1] - launch, self.max_flight_s)
+            out[:n, 9] = np.minimum(self.time_range[1] - launch, self.max_flight_s)
         else:
-            bound = np.full(size, self.max_flight_s)
-        lon = (col("lon_deg") + 180.0) % 360.0 - 180.0
-        z = np.zeros(size, f)
-        # The profile is the vehicle's type (habjax.vehicle); reverse flies the ascent.
-        vehicle: Vehicle
-        a = lambda name: jnp.asarray(col(name), f)
-        if profile == "float":
-            vehicle = FloatRates(a("ascent_rate_m_s"), a("float_alt_m"))
-        else:
-            vehicle = Rates(a("ascent_rate_m_s"), a("burst_alt_m"), a("descent_rate_m_s"))
-        fields: dict[str, Any] = {
-            "launch_lat_deg": col("lat_deg").astype(f),
-            "launch_lon_deg": lon.astype(f),
-            "launch_alt_m": col("alt_m").astype(f),
-            "launch_time_s": launch_rel.astype(f),
-            "ground_alt_m": col("ground_alt_m").astype(f),
-            "vehicle": vehicle,
-            "start_phase": np.full(size, ASCENT, np.int32),
-            "float_stop_s": (stop if profile == "float" else np.full(size, np.inf)).astype(f),
-            "max_flight_time_s": bound.astype(f),
-            "wind_error_sigma_m_s": z,
-            "wind_error_tau_s": z + 21600.0,
-            "wind_error_length_m": z + 3000.0,
-            "member": np.zeros(size, np.int32),
-            "key": np.zeros((size, 2), np.uint32),
-        }
-        params = Params(**fields)
-        return params, bound.astype(f)
+            out[:n, 9] = self.max_flight_s
+        out[n:] = out[0]
+        return out.astype(self.dtype, copy=False)
 
-    def _fly(self, profile: str, params: Params, bound: np.ndarray) -> tuple:
+    def _fly(self, profile: str, cols: np.ndarray) -> tuple:
         """Fly a padded batch forward on the engine's loop, ``chunk_steps`` steps per
         call, until every member has ended or passed its bound (or ``n_max`` steps).
         Returns the trajectory columns ``(size, steps + 1)`` (t, lat, lon, alt, phase),
         each member's index of its last point, and its left-the-wind-data flag."""
         start, more, settle = self._programs[profile]
         env = self._env_dyn
-        params = jax.device_put(params)
+        params = jax.device_put(cols)
         state = start(env, params)
         parts: list[tuple] = []
         steps, flying = 0, True
@@ -384,16 +432,15 @@ class BatchEngine:
     def _run_chunk(self, profile: str, rows: Sequence[FlightRow]) -> list[FlightOut]:
         size = self.bucket(len(rows))
         reverse = profile == "reverse"
-        params, bound = self._params(rows, size, reverse)
+        cols = self._columns(rows, size, reverse)
         with self._lock:  # the compiled calls are thread safe; this keeps the counter
             # exact and the CPU to one batch at a time
             if reverse:
-                bound_arr: Any = bound
-                bufs, last, left = self._fn(params, bound_arr, self.env, self.cfgs[profile], True)
+                bufs, last, left = self._fn(cols, self.env, self.cfgs[profile], True)
                 bufs, last, left = jax.device_get((bufs, last, left))
                 t, lat, lon, alt, phase = (b.T for b in bufs)
             else:
-                (t, lat, lon, alt, phase), last, left = self._fly(profile, params, bound)
+                (t, lat, lon, alt, phase), last, left = self._fly(profile, cols)
         out = []
         for i, row in enumerate(rows):
             n = int(last[i]) + 1
@@ -408,10 +455,10 @@ class BatchEngine:
             out.append(
                 FlightOut(
                     row=row,
-                    t_s=t[i, :n].astype(np.float64),
-                    lat_deg=lat[i, :n].astype(np.float64),
-                    lon_deg=lon[i, :n].astype(np.float64),
-                    alt_m=alt[i, :n].astype(np.float64),
+                    t_s=np.asarray(t[i, :n], np.float64),
+                    lat_deg=np.asarray(lat[i, :n], np.float64),
+                    lon_deg=np.asarray(lon[i, :n], np.float64),
+                    alt_m=np.asarray(alt[i, :n], np.float64),
                     phase=ph,
                     split=split,
                     ended=ended,
@@ -460,7 +507,7 @@ class BatchEngine:
                     continue
                 # Every program of the forward loop, whatever the warm-up flight needed.
                 start, more, settle = self._programs[profile]
-                params = jax.device_put(self._params([row] * size, size)[0])
+                params = jax.device_put(self._columns([row] * size, size))
                 state = start(self._env_dyn, params)
                 jax.block_until_ready(more(self._env_dyn, state, params))
                 if self.env.ground_fn is not None:
