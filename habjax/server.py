@@ -134,13 +134,15 @@ class _Handlers:
         finally:
             timer.cancel()
 
-    async def ensemble(self, req: dict[str, Any], start: float) -> dict[str, Any]:
+    async def unbatched(self, work: Callable[[], Any]) -> Any:
+        """Run ``work`` (ensembles, learned vehicles) in a worker thread, at most
+        ``max_ensembles_waiting`` waiting, within ``ensemble_timeout_s``."""
         srv, budget = self.srv, self.limits.ensemble_timeout_s
         if srv.ensembles_waiting >= self.limits.max_ensembles_waiting:
             raise busy("Server busy: too many ensemble requests waiting.")
         srv.ensembles_waiting += 1
         try:
-            return await asyncio.wait_for(asyncio.to_thread(srv.ensemble, req, start), budget)
+            return await asyncio.wait_for(asyncio.to_thread(work), budget)
         except TimeoutError:
             raise APIError(
                 "TimeoutException", 503, f"Ensemble did not complete within {budget:g} s."
@@ -148,12 +150,28 @@ class _Handlers:
         finally:
             srv.ensembles_waiting -= 1
 
+    async def vehicle_items(self, reqs: list[dict[str, Any]], start: float) -> list[Any]:
+        """The batch items that name a learned vehicle, each flown by
+        :meth:`ServerState.ensemble` in one worker thread (its answer, or its
+        :class:`APIError`), within the ensemble time budget."""
+
+        def each(r: dict[str, Any]) -> Any:
+            try:
+                return self.srv.ensemble(r, start)
+            except APIError as err:
+                return err
+
+        return await self.unbatched(lambda: [each(r) for r in reqs])
+
+    async def ensemble(self, req: dict[str, Any], start: float) -> dict[str, Any]:
+        return await self.unbatched(lambda: self.srv.ensemble(req, start))
+
     async def api_v1(self, scope: Mapping[str, Any], body: bytes) -> Answer:
         start = time.time()
         srv = self.srv
         try:
             req = srv.parse(_query(scope))
-            if "members" in req:
+            if "members" in req or "vehicle" in req:  # flown outside the batcher
                 return _render(await self.ensemble(req, start), req["format"])
             (out,) = await self.fly([srv.row(req)])
             return _render(srv.body(req, out, start), req["format"])
@@ -192,14 +210,18 @@ class _Handlers:
                     parsed.append(req)
                 except APIError as err:
                     parsed.append(err)
-            reqs = [r for r in parsed if isinstance(r, dict)]
+            reqs = [r for r in parsed if isinstance(r, dict) and "vehicle" not in r]
             outs = iter(await self.fly([srv.row(r) for r in reqs]) if reqs else [])
-            docs = [
-                {"error": {"type": r.type, "description": r.description}}
-                if isinstance(r, APIError)
-                else srv.body(r, next(outs), start)
-                for r in parsed
-            ]
+            # Items with a learned vehicle fly its physics, one at a time, off the batcher.
+            own = [r for r in parsed if isinstance(r, dict) and "vehicle" in r]
+            flown = iter(await self.vehicle_items(own, start) if own else [])
+            docs: list[Any] = []
+            for r in parsed:
+                if isinstance(r, dict):
+                    r = next(flown) if "vehicle" in r else srv.body(r, next(outs), start)
+                if isinstance(r, APIError):
+                    r = {"error": {"type": r.type, "description": r.description}}
+                docs.append(r)
             return _json(docs)
         except APIError as err:
             return _error(err, start)

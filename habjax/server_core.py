@@ -7,7 +7,6 @@
 from __future__ import annotations
 
 import asyncio
-import dataclasses
 import logging
 import math
 import threading
@@ -351,6 +350,13 @@ class ServerState:
             if math.floor(req["dataset"] / 3600.0) * 3600.0 != served.dataset_posix_s:
                 raise APIError("InvalidDatasetException", 404, "No matching dataset found.")
         self._check_winds(req, served.domain)
+        if "vehicle" in req:  # a registered name, never a file (serve --vehicle NAME=FILE)
+            from habjax.learned_flight import pick_vehicle
+
+            try:
+                req["_vehicle"] = pick_vehicle(self.vehicles, req["vehicle"])
+            except InputError as exc:
+                raise input_error(exc) from None
         req["_served"] = served
         return req
 
@@ -426,8 +432,7 @@ class ServerState:
         )
 
     def echo(self, req: dict[str, Any]) -> dict[str, Any]:
-        out = dict(req)
-        out.pop("_served", None)
+        out = {k: v for k, v in req.items() if not k.startswith("_")}
         for key in list(out):
             if "datetime" in key:
                 out[key] = iso(out[key])
@@ -458,43 +463,85 @@ class ServerState:
         doc["ground"] = {"model": model, "altitude": ground, "reached": reached}
         return doc
 
+    def _unbatched_flight(self, req: dict[str, Any]) -> tuple[Any, Any, float]:
+        """The :class:`~habjax.prediction.Launch`, :class:`~habjax.prediction.Flight` and
+        ground [m] of a request flown outside the batcher (an ensemble, a learned
+        vehicle): on terrain, the ground under the launch."""
+        from habjax.prediction import Flight, Launch
+
+        lat, lon = req["launch_latitude"], req["launch_longitude"]
+        if self.terrain is not None:
+            ground = self.ground_at(lat, lon)
+        else:
+            ground = req.get("ground_altitude", 0.0)
+        launch = Launch(lat, lon, req["launch_altitude"], req["launch_datetime"])
+        if "vehicle" in req:  # the physics profile with the vehicle's values
+            fl: dict[str, Any] = {
+                "profile": "physics",
+                "balloon": req["balloon"],
+                "gas": req["gas"],
+                "payload_mass_kg": req["payload_mass"],
+                "ground_altitude_m": ground,
+            }
+            if "neck_lift" in req:
+                fl["neck_lift_kg"] = req["neck_lift"]
+            else:
+                fl["ascent_rate_m_s"] = req["ascent_rate"]
+            return launch, Flight(**fl), ground
+        row = self.row(req)
+        flight = Flight(
+            profile="standard",
+            ascent_rate_m_s=row.ascent_rate_m_s,
+            burst_altitude_m=row.burst_alt_m,
+            descent_rate_m_s=row.descent_rate_m_s,
+            ground_altitude_m=ground,
+        )
+        return launch, flight, ground
+
     def ensemble(self, req: dict[str, Any], start: float) -> dict[str, Any]:
+        """A request flown outside the batcher, one at a time: ``members=N`` (an ensemble
+        of the constant-rate flight) or ``vehicle=NAME`` (the learned vehicle's physics
+        flight; with ``members``, an ensemble sampling its distributions). Tawhiri's
+        response with ``metadata.vehicle`` naming the vehicle and its fit's flights."""
         from habjax.io.formats import tawhiri_response
-        from habjax.prediction import Flight, Launch, predict_ensemble
+        from habjax.prediction import predict, predict_ensemble
 
         served = self._served_of(req)
-        row = self.row(req)
-        if self.terrain is not None:  # the ensemble lands on the terrain under the launch
-            row = dataclasses.replace(row, ground_alt_m=self.ground_at(row.lat_deg, row.lon_deg))
+        vehicle = req.get("_vehicle")
         try:
-            launch = Launch(row.lat_deg, row.lon_deg, row.alt_m, row.launch_posix_s)
-            flight = Flight(
-                profile="standard",
-                ascent_rate_m_s=row.ascent_rate_m_s,
-                burst_altitude_m=row.burst_alt_m,
-                descent_rate_m_s=row.descent_rate_m_s,
-                ground_altitude_m=row.ground_alt_m,
-            )
+            launch, flight, ground = self._unbatched_flight(req)
+            kw: dict[str, Any] = dict(self.config)
+            if vehicle is not None:
+                kw["vehicle"] = vehicle  # the physics profile's own time step
+            else:
+                kw["dt_s"] = self.dt_s
             with self.ensemble_lock:
-                pred = predict_ensemble(
-                    launch,
-                    flight,
-                    served.winds,
-                    members=req["members"],
-                    seed=req["seed"],
-                    dt_s=self.dt_s,
-                    chunk_size=self.chunk_size,
-                    **self.config,
-                )
+                if "members" in req:
+                    pred: Any = predict_ensemble(
+                        launch,
+                        flight,
+                        served.winds,
+                        members=req["members"],
+                        seed=req["seed"],
+                        chunk_size=self.chunk_size,
+                        **kw,
+                    )
+                else:
+                    pred = predict(launch, flight, served.winds, **kw)
         except InputError as exc:
             raise input_error(exc) from None
         except ValueError as exc:  # a wind source's own error: names the data
             raise request_error(f"{exc}.") from None
         body = tawhiri_response(pred, request=self.echo(req), start_posix_s=start)
         body["metadata"] = metadata(start) | served.winds_meta(req["launch_datetime"])
-        body["warnings"] = {}
+        if vehicle is None:
+            body["warnings"] = {}
+        else:
+            from habjax.learned_flight import describe
+
+            body["metadata"]["vehicle"] = describe(vehicle)
         model = "terrain_at_launch" if self.terrain is not None else "constant"
-        body["ground"] = {"model": model, "altitude": row.ground_alt_m}
+        body["ground"] = {"model": model, "altitude": ground}
         return body
 
     def describe(self) -> dict[str, Any]:

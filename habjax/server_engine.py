@@ -349,7 +349,7 @@ class BatchEngine:
 
         return jax.jit(start), jax.jit(more), jax.jit(settle)
 
-    def _traced(self, cols: jax.Array, env: Env, cfg: Config, reverse: bool) -> tuple:
+    def _traced(self, cols: Any, env: Env, cfg: Config, reverse: bool) -> tuple:
         self.compiles += 1
         params = unpack_params("reverse", cols)
         return _reverse(params, params.max_flight_time_s, env, cfg, self.n_max)
@@ -403,14 +403,14 @@ class BatchEngine:
         out[n:] = out[0]
         return out.astype(self.dtype, copy=False)
 
-    def _fly(self, profile: str, cols: np.ndarray) -> tuple:
+    def _fly(self, profile: str, packed: np.ndarray) -> tuple:
         """Fly a padded batch forward on the engine's loop, ``chunk_steps`` steps per
         call, until every member has ended or passed its bound (or ``n_max`` steps).
         Returns the trajectory columns ``(size, steps + 1)`` (t, lat, lon, alt, phase),
         each member's index of its last point, and its left-the-wind-data flag."""
         start, more, settle = self._programs[profile]
         env = self._env_dyn
-        params = jax.device_put(cols)
+        params = jax.device_put(packed)
         state = start(env, params)
         parts: list[tuple] = []
         steps, flying = 0, True
@@ -432,15 +432,15 @@ class BatchEngine:
     def _run_chunk(self, profile: str, rows: Sequence[FlightRow]) -> list[FlightOut]:
         size = self.bucket(len(rows))
         reverse = profile == "reverse"
-        cols = self._columns(rows, size, reverse)
+        packed = self._columns(rows, size, reverse)
         with self._lock:  # the compiled calls are thread safe; this keeps the counter
             # exact and the CPU to one batch at a time
             if reverse:
-                bufs, last, left = self._fn(cols, self.env, self.cfgs[profile], True)
+                bufs, last, left = self._fn(packed, self.env, self.cfgs[profile], True)
                 bufs, last, left = jax.device_get((bufs, last, left))
                 t, lat, lon, alt, phase = (b.T for b in bufs)
             else:
-                (t, lat, lon, alt, phase), last, left = self._fly(profile, cols)
+                (t, lat, lon, alt, phase), last, left = self._fly(profile, packed)
         out = []
         for i, row in enumerate(rows):
             n = int(last[i]) + 1

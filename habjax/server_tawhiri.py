@@ -249,7 +249,9 @@ def _parse(
     req["profile"] = _read(data, "profile", str, default=PROFILE_STANDARD)
     alt = req["launch_altitude"]
     above = lambda x: alt < x  # noqa: E731
-    if req["profile"] == PROFILE_STANDARD:
+    if "vehicle" in data:
+        _vehicle_flight(data, req)
+    elif req["profile"] == PROFILE_STANDARD:
         req["ascent_rate"] = _rate(data, "ascent_rate")
         req["burst_altitude"] = _param(data, "burst_altitude", also=above)
         req["descent_rate"] = _rate(data, "descent_rate")
@@ -275,6 +277,49 @@ def _parse(
     if "ground_altitude" in data:
         req["ground_altitude"] = _param(data, "ground_altitude", also=lambda x: x <= alt)
     return req
+
+
+def _vehicle_flight(data: Mapping[str, Any], req: dict[str, Any]) -> None:
+    """The physics flight of a learned vehicle (``vehicle=NAME``, a name the server
+    registered): ``standard_profile`` only; ``balloon`` (a catalogue key with a burst
+    diameter) and ``payload_mass`` [kg] required, ``gas`` (helium) and ``neck_lift`` [kg]
+    optional (without it the fill is solved for ``ascent_rate`` [m/s]). The vehicle
+    sets the burst (its burst-diameter law) and the descent (its parachute CdA), so
+    ``burst_altitude`` and ``descent_rate`` are refused, never silently ignored."""
+    from habjax.balloon import BALLOONS, GASES
+
+    req["vehicle"] = str(data["vehicle"])[:64]
+    if req["profile"] != PROFILE_STANDARD:
+        raise request_error(
+            "Invalid value for parameter 'vehicle': a learned vehicle flies standard_profile "
+            f"only, not {str(req['profile'])[:64]!r}.",
+            "vehicle",
+        )
+    for name, what in (("burst_altitude", "the burst"), ("descent_rate", "the descent")):
+        if name in data:
+            raise request_error(
+                f"Invalid value for parameter '{name}': the vehicle sets {what}; drop "
+                f"{name} (or vehicle).",
+                name,
+            )
+    key = str(_param(data, "balloon")).lower()
+    spec = BALLOONS.get(key)
+    if spec is None or spec.burst_diameter_m is None:
+        keys = ", ".join(k for k, b in BALLOONS.items() if b.burst_diameter_m is not None)
+        raise request_error(
+            f"Invalid value for parameter 'balloon': {key[:64]!r}; allowed: {keys}.", "balloon"
+        )
+    gas = str(_param(data, "gas", optional=True, default=INPUTS["gas"].default))
+    if gas not in GASES:
+        raise request_error(
+            f"Invalid value for parameter 'gas': {gas[:64]!r}; allowed: {', '.join(GASES)}.",
+            "gas",
+        )
+    req |= {"balloon": key, "gas": gas, "payload_mass": _param(data, "payload_mass")}
+    if "neck_lift" in data:
+        req["neck_lift"] = _param(data, "neck_lift")
+    else:
+        req["ascent_rate"] = _rate(data, "ascent_rate")
 
 
 def input_error(exc: InputError) -> APIError:
