@@ -9,11 +9,24 @@ the scatter of the recent fixes about a straight line in time (standard error of
 line's value and slope at the last fix).
 
 :func:`predict_from_telemetry` flies the rest of the flight from that state as an
-ensemble whose spread is exactly those uncertainties (position, altitude, rate; in
-ascent also the burst altitude, ``burst_sigma_m``), with the constant-rate engine of the
-server (:class:`habjax.server_engine.BatchEngine`: any start altitude, one compiled
-program per batch size) on the given winds, and lands on ``ground_alt_m``. Wind error is
-not part of the spread (the winds are taken as given).
+ensemble, with the constant-rate engine of the server
+(:class:`habjax.server_engine.BatchEngine`: any start altitude, one compiled program per
+batch size) on the given winds, landing on ``ground_alt_m``. Its spread holds what makes
+the real landings differ from the prediction, each measured on the seven shared EOSS
+flights (cut at 10 km in ascent, 120 s after burst and 3 km above the ground, each in its
+own ascent-derived winds; README, "Flights in the air"):
+
+* the fix scatter (position, altitude, rate: the line's standard errors above);
+* the rate of the rest of the flight (:data:`ASCENT_RATE_REL_SIGMA`,
+  :data:`DESCENT_RATE_REL_SIGMA`: lognormal factors on the member's rates; the
+  rate now is not the rate to come: the EOSS ascents slowed by 21-28 % between 10 km
+  and burst, and the sea-level descent rate 2 min after burst was 2-20 % above the one
+  of the rest of the descent); in ascent also the burst altitude (``burst_sigma_m``);
+* the wind error over the rest of the flight (:data:`WIND_SIGMA_M_S`,
+  :data:`WIND_TAU_S`): an Ornstein-Uhlenbeck error per wind component whose time
+  integral over the member's remaining flight time ``T`` displaces its landing (variance
+  ``2 s^2 tau^2 (T / tau - 1 + exp(-T / tau))``; the offset is added to the landing,
+  exact for horizontally uniform winds).
 """
 
 from __future__ import annotations
@@ -36,6 +49,7 @@ __all__ = [
     "estimate_state",
     "predict_from_telemetry",
     "telemetry_until",
+    "wind_displacement_sigma_m",
 ]
 
 RHO0_KG_M3 = 1.225
@@ -43,6 +57,17 @@ RHO0_KG_M3 = 1.225
 STILL_RATE_M_S = 0.5
 #: A descent needs the track to have been this much higher [m] (the burst).
 BURST_DROP_M = 100.0
+#: 1-sigma of the log of (mean rate of the rest of the flight / rate used) [-]: the RMS
+#: of that log ratio on the seven EOSS flights (ascent cut at 10 km: 0.28; descent cuts
+#: after burst and at 3 km, from the descent times: 0.16).
+ASCENT_RATE_REL_SIGMA = 0.28
+DESCENT_RATE_REL_SIGMA = 0.16
+#: Wind error per component [m/s] and its correlation time [s]: the RMS difference of
+#: the descent's and the ascent's winds per 250 m bin on the EOSS flights (2.4-3.6 m/s
+#: as a vector: 2.0 per component), with the time scale that makes its mean over a
+#: 45 min descent the measured 0.45 m/s per component (RMS of the descent-mean bias).
+WIND_SIGMA_M_S = 2.0
+WIND_TAU_S = 70.0
 
 
 @dataclass(frozen=True)
@@ -200,12 +225,17 @@ def predict_from_telemetry(
     dt_s: float = 60.0,
     config: dict[str, Any] | None = None,
     engine: Any = None,
+    ascent_rate_rel_sigma: float = ASCENT_RATE_REL_SIGMA,
+    descent_rate_rel_sigma: float = DESCENT_RATE_REL_SIGMA,
+    wind_sigma_m_s: float = WIND_SIGMA_M_S,
+    wind_tau_s: float = WIND_TAU_S,
 ) -> LivePrediction:
     """Predict the landing of a flight in the air from its telemetry (see the module
     docstring). In ascent the flight bursts at ``burst_altitude_m`` (+- ``burst_sigma_m``)
     and descends at the sea-level rate ``descent_rate_m_s``; in descent it falls at the
     measured sea-level rate. ``engine``: a :class:`~habjax.server_engine.BatchEngine`
-    to reuse (its winds are used)."""
+    to reuse (its winds are used). The spreads (module docstring) default to the values
+    measured on the EOSS flights; 0 switches one off."""
     from habjax.prediction import default_wind
     from habjax.server_engine import BatchEngine, FlightRow
 
@@ -241,6 +271,8 @@ def predict_from_telemetry(
     lat, lon = to_latlon(e, n, st.lat_deg, st.lon_deg)
     alt = np.maximum(st.alt_m + rng.normal(0.0, st.sigma_alt_m, k), ground_alt_m + 1.0)
     rate_sigma = rng.normal(0.0, st.sigma_rate_m_s, k)
+    up_factor = np.exp(rng.normal(0.0, ascent_rate_rel_sigma, k))
+    down_factor = np.exp(rng.normal(0.0, descent_rate_rel_sigma, k))
     rows = []
     for i in range(k + 1):  # row 0: the nominal flight
         z = 0.0 if i == 0 else 1.0
@@ -258,9 +290,9 @@ def predict_from_telemetry(
                     lo,
                     a,
                     st.time_posix_s,
-                    max(st.ascent_rate_m_s + dr, 0.2),
+                    max((st.ascent_rate_m_s + dr) * (float(up_factor[i - 1]) if i else 1.0), 0.2),
                     max(burst, a + 1.0),
-                    descent_rate_m_s,
+                    descent_rate_m_s * (float(down_factor[i - 1]) if i else 1.0),
                     ground_alt_m=ground_alt_m,
                 )
             )
@@ -275,7 +307,10 @@ def predict_from_telemetry(
                     st.time_posix_s,
                     5.0,
                     a + 0.05,  # Tawhiri's descent-only convention: burst at once
-                    max(st.descent_rate_sl_m_s + dr, 0.2),
+                    max(
+                        (st.descent_rate_sl_m_s + dr) * (float(down_factor[i - 1]) if i else 1.0),
+                        0.2,
+                    ),
                     ground_alt_m=ground_alt_m,
                 )
             )
@@ -291,7 +326,16 @@ def predict_from_telemetry(
     ok = np.array([o.ended and not o.left_domain for o in outs[1:]])
     mlat = np.array([o.lat_deg[-1] for o in outs[1:]])[ok]
     mlon = np.array([o.lon_deg[-1] for o in outs[1:]])[ok]
-    mt = np.array([st.time_posix_s + o.t_s[-1] for o in outs[1:]])[ok]
+    flown = np.array([o.t_s[-1] for o in outs[1:]])[ok]
+    mt = st.time_posix_s + flown
+    if mlat.size and wind_sigma_m_s > 0.0:  # the wind error's displacement of each landing
+        sd = wind_displacement_sigma_m(flown, wind_sigma_m_s, wind_tau_s)
+        de, dn = rng.normal(0.0, 1.0, (2, flown.size)) * sd
+        me0, mn0 = to_local_m(mlat, mlon, land["lat_deg"], land["lon_deg"])
+        mlat, mlon = to_latlon(
+            np.asarray(me0) + de, np.asarray(mn0) + dn, land["lat_deg"], land["lon_deg"]
+        )
+        mlat, mlon = np.asarray(mlat), np.asarray(mlon)
     if mlat.size:
         me, mn = to_local_m(mlat, mlon, land["lat_deg"], land["lon_deg"])
         ce, cn = float(np.mean(me)), float(np.mean(mn))
@@ -314,6 +358,14 @@ def predict_from_telemetry(
         ground_alt_m=ground_alt_m,
         burst_alt_m=burst_altitude_m if st.phase == "ascent" else None,
     )
+
+
+def wind_displacement_sigma_m(flight_s: Any, sigma_m_s: float, tau_s: float) -> np.ndarray:
+    """1-sigma [m] per component of the time integral, over ``flight_s`` [s], of an
+    Ornstein-Uhlenbeck wind error of ``sigma_m_s`` [m/s] and correlation time ``tau_s``
+    [s] (stationary start): ``sqrt(2 s^2 tau^2 (T / tau - 1 + exp(-T / tau)))``."""
+    x = np.maximum(np.asarray(flight_s, np.float64), 0.0) / tau_s
+    return np.sqrt(2.0 * sigma_m_s**2 * tau_s**2 * (x - 1.0 + np.exp(-x)))
 
 
 def telemetry_until(tel: Telemetry, upto_posix_s: float) -> Telemetry:

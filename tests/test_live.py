@@ -62,7 +62,13 @@ def results():
             )
             err = float(local_distance_m(p.landing["lat_deg"], p.landing["lon_deg"], *land))
             left = float(local_distance_m(p.state.lat_deg, p.state.lon_deg, *land))
-            out[fl.name, cut] = {"pred": p, "error_m": err, "left_m": left, "phases": ph}
+            out[fl.name, cut] = {
+                "pred": p,
+                "error_m": err,
+                "left_m": left,
+                "phases": ph,
+                "land": land,
+            }
     return out
 
 
@@ -102,6 +108,44 @@ def test_ensemble_spread_comes_from_the_fix_scatter(results):
     assert 0.0 < p.cep50_m < p.cep90_m
     d = local_distance_m(p.mean_lat_deg, p.mean_lon_deg, p.landing["lat_deg"], p.landing["lon_deg"])
     assert d < p.cep90_m
+
+
+def test_ensemble_spread_covers_the_real_landings(results):
+    """Calibration: over the 21 cuts the real landing lies inside the ensemble's 90 %
+    circle (CEP90 about the members' mean) about 90 % of the time and inside its 50 %
+    circle about half the time (binomial 2-sigma bands for 21 cuts: 0.77-1.0, 0.28-0.72).
+    With the fix scatter alone (the spread before calibration) both were near 0."""
+    r50, r90 = [], []
+    for r in results.values():
+        p = r["pred"]
+        d = float(local_distance_m(p.mean_lat_deg, p.mean_lon_deg, *r["land"]))
+        r50.append(d <= p.cep50_m)
+        r90.append(d <= p.cep90_m)
+    c50, c90 = float(np.mean(r50)), float(np.mean(r90))
+    print(f"coverage over {len(r90)} cuts: 50 % circle {c50:.2f}, 90 % circle {c90:.2f}")
+    assert 0.77 <= c90 <= 1.0, c90
+    assert 0.28 <= c50 <= 0.72, c50
+
+
+def test_wind_displacement_is_the_ou_integral():
+    """The wind error's displacement: sigma T for T << tau (a constant error), and
+    sigma sqrt(2 tau T) for T >> tau (a random walk); checked against a direct
+    simulation of the OU process."""
+    from habjax.live import wind_displacement_sigma_m
+
+    s, tau = 2.0, 70.0
+    assert wind_displacement_sigma_m(1.0, s, tau) == pytest.approx(s * 1.0, rel=1e-2)
+    big = wind_displacement_sigma_m(1e6, s, tau)
+    assert big == pytest.approx(s * math.sqrt(2 * tau * 1e6), rel=1e-3)
+    rng = np.random.default_rng(0)
+    dt, n, m = 1.0, 600, 4000
+    a = math.exp(-dt / tau)
+    u = rng.normal(0.0, s, m)
+    x = np.zeros(m)
+    for _ in range(n):
+        x += u * dt
+        u = a * u + rng.normal(0.0, s * math.sqrt(1 - a * a), m)
+    assert np.std(x) == pytest.approx(wind_displacement_sigma_m(n * dt, s, tau), rel=0.05)
 
 
 def test_estimate_state_on_a_synthetic_track():
