@@ -11,7 +11,9 @@ ascending in flight (2-25 km), 25 % descent-only at 1-30 km (SondeHub's
 ``wrk`` (Debian package ``wrk``) drives ``--connections`` connections for
 ``--duration`` seconds per server; reported: requests/s, p50/p99/max latency, errors
 (non-2xx, socket errors, timeouts), RSS of the server processes before and after.
-Then the batch endpoint: ``POST /api/v1/batch`` with ``--batch`` live flights (mixed
+First the HTTP floor: a do-nothing ASGI app under uvicorn (:func:`floor_app`, a fixed
+body of a typical answer's size), the most any uvicorn server can answer here under the
+same load. Then the batch endpoint: ``POST /api/v1/batch`` with ``--batch`` live flights (mixed
 ascending and descent-only), the wall time of each of ``--batch-repeats`` calls.
 
 Bounded: loopback only, fixed durations, every process started here is stopped here.
@@ -172,6 +174,23 @@ def tawhiri_wsgi() -> Any:
     return api.app
 
 
+#: The size [bytes] of a typical habjax answer to the mix (the floor's fixed body).
+FLOOR_BODY = b"{" + b" " * 12700 + b"}"
+
+
+async def floor_app(scope: dict, receive: Any, send: Any) -> None:
+    """The HTTP floor: a do-nothing ASGI app under the same uvicorn settings as ``habjax
+    serve`` (httptools, uvloop, no access log) that answers every request with a fixed
+    body of a typical answer's size. No predictor served through uvicorn can answer the
+    mix faster than this on the same machine, under the same load."""
+    if scope["type"] != "http":
+        return
+    head = [(b"content-type", b"application/json")]
+    head.append((b"content-length", str(len(FLOOR_BODY)).encode()))
+    await send({"type": "http.response.start", "status": 200, "headers": head})
+    await send({"type": "http.response.body", "body": FLOOR_BODY})
+
+
 def run_wrk(port: int, paths: Path, seconds: float, connections: int, tmp: Path) -> dict:
     out = tmp / f"wrk-{port}.json"
     script = tmp / f"mix-{port}.lua"
@@ -250,7 +269,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--batch", type=int, default=1000, help="flights per batch call")
     ap.add_argument("--batch-repeats", type=int, default=5)
     ap.add_argument("--start-timeout", type=float, default=300.0)
-    ap.add_argument("--only", choices=("tawhiri", "habjax"), default=None)
+    ap.add_argument("--only", choices=("floor", "tawhiri", "habjax"), default=None)
     args = ap.parse_args(argv)
     if shutil.which("wrk") is None:
         print("bench_server: needs wrk (apt-get install wrk)", file=sys.stderr)
@@ -275,6 +294,19 @@ def main(argv: list[str] | None = None) -> int:
         "cpus": os.cpu_count(),
     }
     servers = {
+        "floor": [
+            sys.executable,
+            "-m",
+            "uvicorn",
+            "bench_server:floor_app",
+            "--port",
+            "{port}",
+            "--http",
+            "httptools",
+            "--no-access-log",
+            "--log-level",
+            "warning",
+        ],
         "tawhiri": [
             sys.executable,
             "-m",
@@ -325,6 +357,10 @@ def main(argv: list[str] | None = None) -> int:
         ratio = results["habjax"]["requests_per_s"] / results["tawhiri"]["requests_per_s"]
         results["speedup"] = ratio
         print(f"habjax / tawhiri requests/s: {ratio:.1f}x")
+    if "floor" in results and "tawhiri" in results:
+        bound = results["floor"]["requests_per_s"] / results["tawhiri"]["requests_per_s"]
+        results["floor_over_tawhiri"] = bound
+        print(f"HTTP floor (do-nothing uvicorn app) / tawhiri requests/s: {bound:.1f}x")
     OUT.parent.mkdir(parents=True, exist_ok=True)
     OUT.write_text(json.dumps(results, indent=2) + "\n")
     shutil.rmtree(tmp, ignore_errors=True)
