@@ -17,13 +17,13 @@ import math
 from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
 from habjax import balloon as bmod
 from habjax import drag, parachute
+from habjax.aot import aot_jit
 from habjax.atmosphere import gravity, standard_atmosphere
 from habjax.inputs import InputError, iso, parse_time
 from habjax.state import ASCENT, FLOAT
@@ -232,12 +232,13 @@ def _integral_s(z_lo: float, z_hi: float, speed: Callable[[np.ndarray], np.ndarr
     return float(np.trapezoid(1.0 / v, zs))
 
 
-#: One compiled call (not ~50 eager ops, each dispatched and compiled at start-up).
-_us76_jit = jax.jit(standard_atmosphere)
+#: One compiled call (not ~50 eager ops, each dispatched and compiled at start-up),
+#: kept compiled across processes (:mod:`habjax.aot`).
+_us76_jit = aot_jit(standard_atmosphere)
 
 
 def _us76(zs: np.ndarray) -> Any:
-    return _us76_jit(jnp.asarray(zs, jnp.result_type(float)))
+    return _us76_jit(np.asarray(zs, jnp.result_type(float)))
 
 
 def flight_time_estimate_s(

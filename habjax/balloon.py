@@ -42,6 +42,7 @@ from jax.typing import ArrayLike
 
 from habjax import drag
 from habjax.atmosphere import G0_M_S2, standard_atmosphere, sutherland_viscosity
+from habjax.catalogue import BALLOON_CATALOGUE, GASES
 from habjax.inputs import InputError
 
 __all__ = [
@@ -65,7 +66,6 @@ __all__ = [
 
 R_UNIVERSAL = 8.314462618  # [J/(mol K)]
 M_AIR_KG_MOL = 0.0289644  # molar mass of dry air (US76) [kg/mol]
-GASES = {"helium": 4.002602e-3, "hydrogen": 2.01588e-3}  # molar mass [kg/mol]
 ASCENT_RATE_ITERATIONS = 12  # fixed-point iterations of steady_ascent_rate with Cd(Re)
 _START_RATE_M_S = 5.0  # start of the fixed point [m/s]
 _FORCE_FLOOR = 1e-30  # keeps 0 / 0 out of a zero-lift fixed point
@@ -163,55 +163,8 @@ class BalloonSpec:
     cd: float
 
 
-# key: (manufacturer, mass g, burst diameter m or None, Cd) -- CUSF burst calculator.
-_CATALOGUE = {
-    "h100": ("Hwoyee", 100, 2.00, 0.25),
-    "h200": ("Hwoyee", 200, 2.97, 0.25),
-    "h300": ("Hwoyee", 300, 4.30, 0.25),
-    "h350": ("Hwoyee", 350, 4.80, 0.25),
-    "h400": ("Hwoyee", 400, None, 0.25),
-    "h500": ("Hwoyee", 500, 5.80, 0.25),
-    "h600": ("Hwoyee", 600, 6.50, 0.30),
-    "h750": ("Hwoyee", 750, 6.90, 0.30),
-    "h800": ("Hwoyee", 800, 7.00, 0.30),
-    "h950": ("Hwoyee", 950, None, 0.30),
-    "h1000": ("Hwoyee", 1000, 8.00, 0.30),
-    "h1200": ("Hwoyee", 1200, 9.10, 0.25),
-    "h1500": ("Hwoyee", 1500, None, 0.25),
-    "h1600": ("Hwoyee", 1600, 10.00, 0.25),
-    "h2000": ("Hwoyee", 2000, 11.00, 0.25),
-    "h3000": ("Hwoyee", 3000, 12.00, 0.25),
-    "k50": ("Kaymont Totex", 50, 0.88, 0.25),
-    "k100": ("Kaymont Totex", 100, 1.96, 0.25),
-    "k150": ("Kaymont Totex", 150, 2.52, 0.25),
-    "k200": ("Kaymont Totex", 200, 3.00, 0.25),
-    "k300": ("Kaymont Totex", 300, 3.78, 0.25),
-    "k350": ("Kaymont Totex", 350, 4.12, 0.25),
-    "k450": ("Kaymont Totex", 450, None, 0.25),
-    "k500": ("Kaymont Totex", 500, None, 0.25),
-    "k600": ("Kaymont Totex", 600, 6.02, 0.30),
-    "k700": ("Kaymont Totex", 700, None, 0.30),
-    "k800": ("Kaymont Totex", 800, 7.00, 0.30),
-    "k1000": ("Kaymont Totex", 1000, 7.86, 0.30),
-    "k1200": ("Kaymont Totex", 1200, 8.63, 0.25),
-    "k1500": ("Kaymont Totex", 1500, 9.44, 0.25),
-    "k1600": ("Kaymont Totex", 1600, 9.71, 0.25),
-    "k1800": ("Kaymont Totex", 1800, 9.98, 0.25),
-    "k2000": ("Kaymont Totex", 2000, 10.54, 0.25),
-    "k3000": ("Kaymont Totex", 3000, 13.00, 0.25),
-    "k4000": ("Kaymont Totex", 4000, 15.06, 0.25),
-    "p100": ("Pawan", 100, 1.6, 0.25),
-    "p350": ("Pawan", 350, 4.0, 0.25),
-    "p600": ("Pawan", 600, 5.8, 0.3),
-    "p800": ("Pawan", 800, 6.6, 0.3),
-    "p900": ("Pawan", 900, 7.0, 0.3),
-    "p1200": ("Pawan", 1200, 8.0, 0.25),
-    "p1600": ("Pawan", 1600, 9.5, 0.25),
-    "p2000": ("Pawan", 2000, 10.2, 0.25),
-}
-
 BALLOONS: dict[str, BalloonSpec] = {
-    k: BalloonSpec(k, m, g / 1000.0, d, cd) for k, (m, g, d, cd) in _CATALOGUE.items()
+    k: BalloonSpec(k, m, g / 1000.0, d, cd) for k, (m, g, d, cd) in BALLOON_CATALOGUE.items()
 }
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 
 __all__ = [
     "CACHE_ENV",
+    "aot_cache_dir",
     "NO_COMPILE_CACHE_ENV",
     "compilation_cache_enabled",
     "enable_compilation_cache",
@@ -27,6 +28,9 @@ __all__ = [
 
 CACHE_ENV = "HABJAX_CACHE_DIR"
 NO_COMPILE_CACHE_ENV = "HABJAX_NO_COMPILE_CACHE"
+
+#: ``<cache>/aot`` once :func:`enable_compilation_cache` has run (:mod:`habjax.aot`).
+_aot_dir: Path | None = None
 
 
 def user_cache_dir(*parts: str, create: bool = True) -> Path:
@@ -58,9 +62,12 @@ def enable_compilation_cache(directory: str | os.PathLike[str] | None = None) ->
     Every compiled executable is stored (no minimum compile time or size), keyed by JAX
     on the program, the jax/jaxlib versions, the backend and the compile options, so a
     second process running the same prediction loads the executable instead of
-    compiling it. Returns the directory, or None when the cache is switched off by
+    compiling it. The flight programs of :mod:`habjax.aot` are also kept, beside it in
+    ``<cache>/aot`` (or ``directory/../aot``), so that process does not even trace them.
+    Returns the directory, or None when the cache is switched off by
     ``$HABJAX_NO_COMPILE_CACHE`` or cannot be created.
     """
+    global _aot_dir
     if not compilation_cache_enabled():
         return None
     if directory is None:
@@ -75,9 +82,25 @@ def enable_compilation_cache(directory: str | os.PathLike[str] | None = None) ->
             path.mkdir(mode=0o700, parents=True, exist_ok=True)
         except OSError:
             return None
+    if directory is None:
+        from habjax.io.files import private_cache_dir
+
+        _aot_dir = private_cache_dir("aot")
+    else:
+        _aot_dir = path.parent / "aot"
+        try:
+            _aot_dir.mkdir(mode=0o700, exist_ok=True)
+        except OSError:
+            _aot_dir = None
     import jax
 
     jax.config.update("jax_compilation_cache_dir", str(path))
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
     jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
     return path
+
+
+def aot_cache_dir() -> Path | None:
+    """Where :mod:`habjax.aot` keeps compiled flight programs: ``<cache>/aot`` once
+    :func:`enable_compilation_cache` has turned the persistent cache on, else None."""
+    return _aot_dir if compilation_cache_enabled() else None

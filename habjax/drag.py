@@ -64,6 +64,7 @@ import jax.numpy as jnp
 from jax import Array
 from jax.typing import ArrayLike
 
+from habjax.catalogue import BALLOON_MODELS
 from habjax.smooth import blend, blend_weight, safe_norm
 from habjax.sphere import (
     CD_MACH_REFERENCE,
@@ -118,7 +119,6 @@ __all__ = [
     "drag_force",
 ]
 
-BALLOON_MODELS = ("constant", "fitted", "ultra-low", "astra", "sphere")
 # CUSF burst calculator / seed "published research" band 0.25-0.30 (physics note 3): the
 # default Cd of the constant law.
 BALLOON_CD_ASCENT_DEFAULT = 0.27

@@ -145,19 +145,19 @@ class Input:
 
 
 def _gases() -> Sequence[str]:
-    from habjax.balloon import GASES
+    from habjax.catalogue import GASES
 
     return tuple(GASES)
 
 
 def _balloons() -> Sequence[str]:
-    from habjax.balloon import BALLOONS
+    from habjax.catalogue import BALLOON_CATALOGUE
 
-    return tuple(sorted(BALLOONS))
+    return tuple(sorted(BALLOON_CATALOGUE))
 
 
 def _parachutes() -> Sequence[str]:
-    from habjax.parachute import PARACHUTE_TYPES
+    from habjax.catalogue import PARACHUTE_TYPES
 
     return tuple(PARACHUTE_TYPES)
 
@@ -171,13 +171,13 @@ def _start_phases() -> Sequence[str]:
 
 
 def _drag_laws() -> Sequence[str]:
-    from habjax.drag import BALLOON_MODELS
+    from habjax.catalogue import BALLOON_MODELS
 
     return BALLOON_MODELS
 
 
 def _formats() -> Sequence[str]:
-    from habjax.io.formats import FORMATS
+    from habjax.catalogue import FORMATS
 
     return tuple(FORMATS)
 

@@ -34,6 +34,7 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from habjax.atmosphere import G0_M_S2
+from habjax.catalogue import PARACHUTE_TYPES, ParachuteType
 from habjax.drag import fitted_vehicle
 from habjax.inputs import InputError
 from habjax.smooth import safe_divide, smoothstep
@@ -64,22 +65,6 @@ __all__ = [
 SEA_LEVEL_DENSITY_KG_M3 = 1.225  # US76 sea-level density [kg/m^3]
 OPENING_SHOCK_LIMIT = 10.0  # seed: keep the opening shock factor n below 10 [-]
 DEFAULT_DEPLOYMENT_TIME_S = 2.0  # seed ParachuteAerodynamics.deployment_time [s]
-
-
-class ParachuteType(NamedTuple):
-    """One row of the seed's parachute table."""
-
-    cd: float  # drag coefficient on the nominal (flat) canopy area [-]
-    stability: float  # seed's stability score, 0 (poor) to 1 (excellent) [-]
-
-
-PARACHUTE_TYPES: dict[str, ParachuteType] = {
-    "flat": ParachuteType(cd=0.75, stability=0.3),
-    "conical": ParachuteType(cd=0.72, stability=0.5),
-    "hemispherical": ParachuteType(cd=0.90, stability=0.7),
-    "cross": ParachuteType(cd=0.82, stability=0.9),
-    "ringsail": ParachuteType(cd=0.73, stability=0.8),
-}
 
 
 def parachute_properties(kind: str) -> ParachuteType:

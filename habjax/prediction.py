@@ -22,9 +22,9 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-import equinox as eqx
 import numpy as np
 
+from habjax.aot import aot_jit
 from habjax.build_flight import build, default_wind, resolve_launch
 from habjax.dispersion import Dispersion, dispersion
 from habjax.ensemble import EnsembleRun, Uncertainty, run_ensemble
@@ -56,14 +56,19 @@ __all__ = [
     "summarise_ensemble",
 ]
 
-_simulate_jit = eqx.filter_jit(simulate)
+#: ``filter_jit(simulate)``, kept compiled across processes (:mod:`habjax.aot`).
+_simulate_jit = aot_jit(simulate)
+
+
+def _fields(obj: Any) -> dict[str, Any]:
+    """A dataclass's fields without ``dataclasses.asdict``'s deep copy (which copies
+    every array: a jitted ``copy`` per device array, a second host copy of each)."""
+    return {f.name: getattr(obj, f.name) for f in dataclasses.fields(obj)}
 
 
 def _host_result(res: FlightResult) -> dict[str, Any]:
     return {
-        k: np.asarray(v)
-        for k, v in dataclasses.asdict(res).items()
-        if v is not None and k != "trajectory"
+        k: np.asarray(v) for k, v in _fields(res).items() if v is not None and k != "trajectory"
     }
 
 
@@ -265,7 +270,7 @@ class EnsemblePrediction:
     def members(self) -> dict[str, np.ndarray]:
         return {
             k: v
-            for k, v in dataclasses.asdict(self.run.results).items()
+            for k, v in _fields(self.run.results).items()
             if v is not None and k != "trajectory"
         }
 

@@ -1,4 +1,5 @@
-"""Lean imports and the persistent compile cache of the `habjax` command."""
+"""Lean imports, the persistent compile cache and the kept flight programs
+(:mod:`habjax.aot`) of the `habjax` command."""
 
 from __future__ import annotations
 
@@ -37,6 +38,66 @@ def test_building_the_parser_imports_nothing_heavy() -> None:
     assert not [m for m in HEAVY if m in mods]
 
 
+#: Every sub-command's help, with the actions below it (``predict --from-telemetry``
+#: is the live-flight parser of habjax.cli.live).
+HELPS = (
+    "",
+    "predict",
+    "predict --from-telemetry LOG",
+    "batch",
+    "serve",
+    "fit",
+    "bench",
+    "winds",
+    "winds fetch",
+    "winds list",
+    "winds cache",
+    "terrain",
+    "terrain fetch",
+    "terrain list",
+)
+
+
+def test_every_subcommands_help_imports_nothing_heavy() -> None:
+    """``habjax CMD --help`` answers without jax (nor xarray, scipy, ...): each help is
+    run in one process, and the heavy modules are checked after each."""
+    code = (
+        "import sys, io, json, contextlib\n"
+        "from habjax.cli import main\n"
+        f"heavy = {HEAVY!r}\n"
+        f"for cmd in {HELPS!r}:\n"
+        "    with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+        "        rc = main([*cmd.split(), '--help'])\n"
+        "    assert rc == 0 and 'usage:' in out.getvalue(), (cmd, rc)\n"
+        "    found = [m for m in heavy if m in sys.modules]\n"
+        "    assert not found, f'habjax {cmd} --help imported {found}'\n"
+        "print('ok')"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, timeout=120
+    )
+    assert out.returncode == 0 and out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
+def test_catalogue_is_the_physics_modules_tables() -> None:
+    """The jax-free names the help lists are the ones the engine and the fit use."""
+    from habjax import balloon, catalogue, drag, parachute
+    from habjax.fit import segments
+    from habjax.io import formats
+    from habjax.terrain import load
+
+    assert balloon.GASES is catalogue.GASES
+    assert list(balloon.BALLOONS) == list(catalogue.BALLOON_CATALOGUE)
+    assert parachute.PARACHUTE_TYPES is catalogue.PARACHUTE_TYPES
+    assert drag.BALLOON_MODELS is catalogue.BALLOON_MODELS
+    assert formats.FORMATS is catalogue.FORMATS
+    assert (segments.CD_MODELS, segments.CDA_MODELS) == (
+        catalogue.CD_MODELS,
+        catalogue.CDA_MODELS,
+    )
+    assert load.DEFAULT_RADIUS_KM == catalogue.TERRAIN_RADIUS_KM
+
+
 def test_prediction_path_skips_plotting_server_and_scipy() -> None:
     mods = _modules_after("import habjax.prediction, habjax.io.formats, habjax.winds.cache")
     assert "jax" in mods
@@ -71,11 +132,17 @@ def test_compile_cache_is_on_by_default_and_can_be_turned_off(tmp_path: Path) ->
     )
     assert off.returncode == 0, off.stderr
     assert sorted(p.name for p in (tmp_path / "jax").iterdir()) == entries
-    # Same answer with the cache on or off.
+    kept = sorted(p.name for p in (tmp_path / "aot").iterdir())
+    assert len(kept) >= 2  # the flight program and the US76 table of the time bound
+    # Same answer with the cache off (a fresh trace) and warm (the kept programs).
     again = subprocess.run(
         [*cmd, "--no-compile-cache"], env=env, capture_output=True, text=True, timeout=600
     )
-    assert json.loads(again.stdout)["landing"] == json.loads(first.stdout)["landing"]
+    assert json.loads(again.stdout) == json.loads(first.stdout)
+    warm = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
+    assert warm.returncode == 0, warm.stderr
+    assert warm.stdout == first.stdout
+    assert sorted(p.name for p in (tmp_path / "aot").iterdir()) == kept  # loaded, not new
 
 
 def test_public_predict_is_the_function_after_its_module_loads() -> None:
@@ -91,3 +158,95 @@ def test_public_predict_is_the_function_after_its_module_loads() -> None:
         "assert inspect.isfunction(habjax.predict_ensemble)\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO_ROOT, timeout=120)
+
+
+def _leaves(tree: object) -> list:
+    import equinox as eqx
+    import jax
+    import numpy as np
+
+    return [np.asarray(x) for x in jax.tree_util.tree_leaves(eqx.filter(tree, eqx.is_array))]
+
+
+def test_kept_program_is_bitwise_a_fresh_trace_and_is_keyed_on_code_and_config(
+    tmp_path: Path, monkeypatch: object
+) -> None:
+    """A flight program loaded from the disk cache gives the same bits as
+    ``filter_jit(simulate)`` traced afresh on the same inputs; a change to the static
+    config or to habjax's code gives another key (a miss, never the old program)."""
+    import dataclasses
+
+    import equinox as eqx
+    import numpy as np
+
+    import habjax
+    from habjax import aot, cache
+    from habjax.build_flight import build
+    from habjax.integrate import simulate
+
+    monkeypatch.setattr(cache, "_aot_dir", tmp_path)  # type: ignore[attr-defined]
+    monkeypatch.delenv(cache.NO_COMPILE_CACHE_ENV, raising=False)  # type: ignore[attr-defined]
+    b = build(habjax.Launch(52.2, 0.1), habjax.Flight(), save_every=20)
+    args = (b.params, b.env, b.cfg)
+    before = set(tmp_path.glob("*.bin"))  # (build's US76 table may be one)
+    first = aot.aot_jit(simulate)
+    r1 = first(*args)
+    assert first.stats == {"compiled": 1, "loaded": 0, "stored": 1}
+    assert len(set(tmp_path.glob("*.bin")) - before) == 1
+    second = aot.aot_jit(simulate)  # a new process's view: nothing in memory
+    r2 = second(*args)
+    assert second.stats == {"compiled": 0, "loaded": 1, "stored": 0}
+    fresh = eqx.filter_jit(simulate)(*args)
+    for a, b_, c in zip(_leaves(r2), _leaves(fresh), _leaves(r1), strict=True):
+        assert a.dtype == b_.dtype and np.array_equal(a, b_, equal_nan=True)
+        assert np.array_equal(a, c, equal_nan=True)
+    assert r2.trajectory is not None and r2.trajectory.keys() == fresh.trajectory.keys()
+
+    key = second.disk_key(*args)
+    assert key is not None and (tmp_path / f"{key}.bin").exists()
+    other_cfg = dataclasses.replace(b.cfg, save_every=10)
+    assert second.disk_key(b.params, b.env, other_cfg) not in (None, key)
+    shorter = build(habjax.Launch(52.2, 0.1), habjax.Flight(), save_every=20, dt_s=30.0)
+    assert second.disk_key(shorter.params, shorter.env, shorter.cfg) != key
+    monkeypatch.setattr(aot, "code_digest", lambda: "edited")  # type: ignore[attr-defined]
+    assert second.disk_key(*args) not in (None, key)
+    third = aot.aot_jit(simulate)
+    third(*args)
+    assert third.stats == {"compiled": 1, "loaded": 0, "stored": 1}
+
+
+def test_code_digest_covers_every_source_file(tmp_path: Path) -> None:
+    from habjax.aot import code_digest
+
+    (tmp_path / "sub").mkdir()
+    (tmp_path / "a.py").write_text("x = 1\n")
+    (tmp_path / "sub" / "b.py").write_text("y = 2\n")
+    before = code_digest(str(tmp_path))
+    (tmp_path / "sub" / "b.py").write_text("y = 3\n")
+    code_digest.cache_clear()
+    assert code_digest(str(tmp_path)) != before
+    assert code_digest() == code_digest()  # habjax's own: stable in a process
+
+
+def test_static_parts_outside_habjax_are_never_keyed(tmp_path: Path, monkeypatch: object) -> None:
+    """A closure or a user's function as a static argument is compiled in-process only:
+    the key could not see its code change."""
+    import jax.numpy as jnp
+
+    from habjax import aot, cache
+
+    monkeypatch.setattr(cache, "_aot_dir", tmp_path)  # type: ignore[attr-defined]
+    monkeypatch.delenv(cache.NO_COMPILE_CACHE_ENV, raising=False)  # type: ignore[attr-defined]
+    scale = 3.0
+
+    def apply(f: object, x: object) -> object:
+        return f(x)  # type: ignore[operator]
+
+    kept = aot.aot_jit(apply)
+    assert kept.disk_key(lambda x: x * scale, jnp.ones(3)) is None
+    from habjax.atmosphere import standard_atmosphere
+
+    assert kept.disk_key(standard_atmosphere, jnp.ones(3)) is not None  # habjax's: keyed
+    assert float(kept(lambda x: x * scale, jnp.ones(3)).sum()) == 9.0
+    assert kept.stats == {"compiled": 1, "loaded": 0, "stored": 0}
+    assert not list(tmp_path.glob("*.bin"))

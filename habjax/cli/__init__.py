@@ -97,8 +97,20 @@ def _warning_printer(prog: str) -> Callable[..., None]:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the ``habjax`` command with ``argv`` (default ``sys.argv[1:]``); returns the
-    exit status (0 success, 2 bad input, 1 internal error)."""
-    argv = list(sys.argv[1:] if argv is None else argv)
+    exit status (0 success, 2 bad input, 1 internal error).
+
+    Called as the program (``argv`` None: the ``habjax`` script, ``python -m
+    habjax.cli``) it ends the process itself once the command is done
+    (:func:`habjax.startup.exit_process`: the interpreter's teardown skipped)."""
+    if argv is None:
+        status = _main(sys.argv[1:])
+        from habjax.startup import exit_process
+
+        return exit_process(status)
+    return _main(list(argv))
+
+
+def _main(argv: list[str]) -> int:
     if argv[:1] == ["predict"] and any(a.startswith("--from-telemetry") for a in argv):
         from habjax.cli import live  # a flight in the air: its own parser
 
@@ -116,11 +128,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
         return terrain.main(argv[1:])
     debug = "--debug" in argv
-    if argv[:1] and argv[0] in ("predict", "batch", "serve"):
-        from habjax.startup import import_jax
-
-        import_jax()  # before build_parser(), whose defaults come from the engine
-    parser = build_parser()
+    parser = build_parser()  # jax-free: --help and usage errors answer without jax
     try:
         args = parser.parse_args(argv)
     except UsageError as exc:
@@ -128,6 +136,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except SystemExit as exc:  # --help, --version
         return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_USAGE
+    if args.command in ("predict", "batch", "serve"):
+        from habjax.startup import import_jax
+
+        import_jax()  # the fast import, before the checks (the flags' choices) load jax
     prog = f"habjax {args.command}"
     args.prog = prog
     try:

@@ -1,7 +1,8 @@
 """``habjax fit``: the command line of the fit (:mod:`habjax.fit` is the library).
 
-Its own argument parser: :func:`habjax.cli.main` hands ``habjax fit ARGS`` over unparsed,
-and imports this module (and jax) only then.
+Its own argument parser: :func:`habjax.cli.main` hands ``habjax fit ARGS`` over unparsed.
+The parser is built from jax-free data (:mod:`habjax.catalogue`), so ``habjax fit --help``
+answers without importing jax; the fit's modules are imported once the flags parsed.
 """
 
 from __future__ import annotations
@@ -10,16 +11,12 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-import jax
+from habjax.catalogue import CD_MODELS, CDA_MODELS, GASES
 
-from habjax import balloon as bmod
-from habjax import learned
-from habjax.fit.data import FlightData, LaunchFacts, load_facts_flights, load_flight
-from habjax.fit.optimise import fit_flights
-from habjax.fit.report import format_table
-from habjax.fit.segments import CD_MODELS, CDA_MODELS, FitSettings
-from habjax.io.files import atomic_write
+if TYPE_CHECKING:
+    from habjax.fit.data import FlightData
 
 __all__ = ["main"]
 
@@ -54,7 +51,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--facts", metavar="FILE", help="launch-facts file (CSV or TOML) of many logs")
     ap.add_argument("--balloon", metavar="KEY", help="catalogue balloon, e.g. k1500, h3000")
     ap.add_argument("--balloon-mass", type=float, metavar="KG", help="balloon mass [kg]")
-    ap.add_argument("--gas", choices=sorted(bmod.GASES), default=None, help="lifting gas")
+    ap.add_argument("--gas", choices=sorted(GASES), default=None, help="lifting gas")
     ap.add_argument("--neck-lift", type=float, metavar="KG", help="neck lift at launch [kg]")
     ap.add_argument(
         "--payload-mass",
@@ -72,26 +69,34 @@ def main(argv: list[str]) -> int:
     ap.add_argument("--separate", action="store_true", help="fit each flight on its own")
     ap.add_argument("--cd-model", choices=CD_MODELS, default="crisis")
     ap.add_argument("--cda-model", choices=CDA_MODELS, default="altitude")
-    ap.add_argument("--dt", type=float, default=FitSettings.dt_s, help="engine step [s]")
-    ap.add_argument(
-        "--segment", type=float, default=FitSettings.segment_s, help="shooting segment length [s]"
-    )
+    # Defaults (None here) are FitSettings' own, applied after parsing (no jax for --help).
+    ap.add_argument("--dt", type=float, default=None, help="engine step [s]")
+    ap.add_argument("--segment", type=float, default=None, help="shooting segment length [s]")
     ap.add_argument(
         "--fill-prior",
         type=float,
-        default=FitSettings.fill_prior_frac,
+        default=None,
         help="1-sigma prior on the log fill correction [-]",
     )
     ap.add_argument("--no-uncertainty", action="store_true", help="skip the Laplace step")
-    ap.add_argument(
-        "--max-iter", type=int, default=FitSettings.max_iter, help="L-BFGS-B iteration limit"
-    )
+    ap.add_argument("--max-iter", type=int, default=None, help="L-BFGS-B iteration limit")
     ap.add_argument("--json", default=None, help="write the result as JSON here")
     ap.add_argument("--vehicle", default=None, metavar="PATH", help="write the vehicle file here")
     try:
         args = ap.parse_args(argv)
     except SystemExit as exc:  # --help (0) or a usage error (2, argparse's message)
         return int(exc.code or 0) if not isinstance(exc.code, str) else 2
+    from habjax.startup import import_jax
+
+    import_jax()
+    import jax
+
+    from habjax import learned
+    from habjax.fit.optimise import fit_flights
+    from habjax.fit.report import format_table
+    from habjax.fit.segments import FitSettings
+    from habjax.io.files import atomic_write
+
     jax.config.update("jax_enable_x64", True)
     try:
         for key in ("json", "vehicle"):  # before the fit: a bad path must not cost the result
@@ -105,13 +110,16 @@ def main(argv: list[str]) -> int:
                     raise ValueError(f"{key}: cannot create {Path(out).parent}: {exc}") from None
                 check_output_path(out, key)
         flights = _flights(args)
+        given = {
+            "dt_s": args.dt,
+            "segment_s": args.segment,
+            "fill_prior_frac": args.fill_prior,
+            "max_iter": args.max_iter,
+        }
         settings = FitSettings(
             cd_model=args.cd_model,
             cda_model=args.cda_model,
-            dt_s=args.dt,
-            segment_s=args.segment,
-            fill_prior_frac=args.fill_prior,
-            max_iter=args.max_iter,
+            **{k: v for k, v in given.items() if v is not None},
         )
         result = fit_flights(
             flights, settings, joint=not args.separate, uncertainty=not args.no_uncertainty
@@ -161,6 +169,8 @@ def _flagged(message: str) -> str:
 
 def _flights(args: argparse.Namespace) -> list[FlightData]:
     """The flights named on the command line (see :func:`main`)."""
+    from habjax.fit.data import LaunchFacts, load_facts_flights, load_flight
+
     facts_flags = (
         args.balloon,
         args.balloon_mass,

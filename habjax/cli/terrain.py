@@ -25,8 +25,8 @@ EXIT_USAGE = 2
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from habjax.catalogue import TERRAIN_RADIUS_KM as DEFAULT_RADIUS_KM  # no jax for --help
     from habjax.terrain.fetch import DEFAULT_BASE_URL, DEFAULT_MAX_TILES, ENV_BASE_URL
-    from habjax.terrain.load import DEFAULT_RADIUS_KM
 
     p = argparse.ArgumentParser(prog="habjax terrain", description="DEM tiles in the cache")
     sub = p.add_subparsers(dest="action", required=True)

@@ -12,12 +12,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from habjax.catalogue import CD_MODELS, CDA_MODELS  # the fit's laws (also the CLI's)
 from habjax.fit.data import FlightData
 from habjax.state import ASCENT, DESCENT
-
-CD_MODELS = ("constant", "crisis")
-CDA_MODELS = ("constant", "altitude")
-
 
 # --------------------------------------------------------------------------------------
 # Settings and multiple-shooting segments

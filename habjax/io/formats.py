@@ -41,6 +41,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from habjax.catalogue import FORMATS
 from habjax.io.files import atomic_write
 from habjax.outcome import dispersion_mask, outcome
 from habjax.state import ASCENT, FLOAT
@@ -65,7 +66,6 @@ __all__ = [
     "render",
 ]
 
-FORMATS = ("json", "tawhiri-json", "geojson", "kml", "csv", "png")
 SUFFIX_FORMATS = {
     ".json": "json",
     ".geojson": "geojson",

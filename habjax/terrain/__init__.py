@@ -11,20 +11,30 @@
   user cache (resumable, verified, indexed).
 """
 
-from habjax.terrain.grid import Terrain, TerrainError, terrain_from_grid
-from habjax.terrain.load import (
-    DEFAULT_MAX_CELLS,
-    DEFAULT_RADIUS_KM,
-    ENV_TERRAIN,
-    Dem,
-    TerrainSetting,
-    bbox_around,
-    from_settings,
-    load_terrain,
-    open_dem,
-    setting,
-)
-from habjax.terrain.sources import hgt_name, open_source
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+#: Each name's module, imported on first use (PEP 562): ``habjax.terrain.fetch`` and
+#: ``habjax terrain --help`` do not import jax through ``grid.py``.
+_WHERE = {
+    "Terrain": "grid",
+    "TerrainError": "grid",
+    "terrain_from_grid": "grid",
+    "DEFAULT_MAX_CELLS": "load",
+    "DEFAULT_RADIUS_KM": "load",
+    "ENV_TERRAIN": "load",
+    "Dem": "load",
+    "TerrainSetting": "load",
+    "bbox_around": "load",
+    "from_settings": "load",
+    "load_terrain": "load",
+    "open_dem": "load",
+    "setting": "load",
+    "hgt_name": "sources",
+    "open_source": "sources",
+}
 
 __all__ = [
     "DEFAULT_MAX_CELLS",
@@ -43,3 +53,15 @@ __all__ = [
     "setting",
     "terrain_from_grid",
 ]
+
+
+def __getattr__(name: str) -> Any:
+    if name not in _WHERE:
+        raise AttributeError(f"module 'habjax.terrain' has no attribute {name!r}")
+    value = getattr(importlib.import_module(f"habjax.terrain.{_WHERE[name]}"), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted(set(globals()) | set(__all__))

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
+from habjax.catalogue import TERRAIN_RADIUS_KM as DEFAULT_RADIUS_KM
 from habjax.geodesy import bbox_around
 from habjax.terrain.grid import Terrain, TerrainError, terrain_from_grid
 from habjax.terrain.sources import DEM_SUFFIXES, DemSource, open_source
@@ -37,7 +38,6 @@ __all__ = [
     "ENV_TERRAIN",
 ]
 
-DEFAULT_RADIUS_KM = 300.0  # box half-width around a launch: covers most flights' drift
 DEFAULT_MAX_CELLS = 16_000_000  # nodes held in memory (64 MB of float32)
 ENV_TERRAIN = "HABJAX_TERRAIN"
 ENV_FALLBACK = "HABJAX_TERRAIN_FALLBACK"

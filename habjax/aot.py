@@ -1,0 +1,311 @@
+"""Compiled programs kept between processes, so a warm run neither traces nor lowers.
+
+JAX's persistent compilation cache (:func:`habjax.cache.enable_compilation_cache`)
+skips the XLA compile, but every process still traces the flight program and lowers it
+to StableHLO to compute that cache's key: about half a second of a warm
+``habjax predict``. :func:`aot_jit` wraps a function like ``equinox.filter_jit`` (arrays
+are traced, everything else is static) and, when the cache is on, stores the compiled
+executable (``jax.experimental.serialize_executable``) under
+``<cache>/aot/<key>.bin``. The key is a BLAKE2b digest of
+
+* the function (module and qualified name) and the source of every habjax module
+  (:func:`code_digest`), so any change to habjax's code misses;
+* the versions of jax, jaxlib, equinox, numpy and habjax, the backend and its device,
+  and the jax flags that change a program (x64, the PRNG implementation);
+* the static part of the arguments (pickled: ``Config``, the wind field's kind, the
+  laws' classes...) and the shape, dtype and weak type of every array argument.
+
+A later process with the same key loads the executable and calls it: the same binary on
+the same inputs, so the same bits (``tests/test_startup.py`` checks a loaded program
+against a fresh ``filter_jit`` trace). Static parts that cannot be keyed safely (a
+closure, an object of a class from outside habjax, jax, equinox and NumPy, whose code
+the key would not cover) are compiled in-process only. Within a process a call costs one
+dictionary look-up more than ``filter_jit``. Files are written atomically; the directory
+keeps the :data:`MAX_ENTRIES` most recently used.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import functools
+import hashlib
+import io
+import os
+import pickle
+import tempfile
+import types
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+__all__ = ["AotFunction", "MAX_ENTRIES", "aot_jit", "code_digest"]
+
+#: Entries kept in ``<cache>/aot`` (each 0.1-2 MB); the least recently used go first.
+MAX_ENTRIES = 200
+
+#: Modules whose objects may appear in a disk key: their code is covered by the key
+#: (habjax's source digest, the library versions) or is the interpreter's.
+_KEYABLE = (
+    "habjax",
+    "jax",
+    "jaxlib",
+    "equinox",
+    "numpy",
+    "ml_dtypes",
+    "builtins",
+    "functools",
+    "collections",
+    "copyreg",
+    "math",
+    "operator",
+    "enum",
+    "_operator",
+)
+
+
+#: jax flags that change a compiled program's numbers.
+_FLAGS = ("jax_enable_x64", "jax_default_prng_impl", "jax_threefry_partitionable")
+
+
+class _NotKeyable(Exception):
+    pass
+
+
+class _KeyPickler(pickle.Pickler):
+    """Pickles the static part of the arguments for the key, refusing what the key
+    would not cover (closures, classes and functions from other modules)."""
+
+    def reducer_override(self, obj: Any) -> Any:
+        if isinstance(obj, (type, types.FunctionType, types.BuiltinFunctionType)):
+            mod = getattr(obj, "__module__", None) or ""
+            if getattr(obj, "__closure__", None) or "<locals>" in obj.__qualname__:
+                raise _NotKeyable(obj)
+        else:
+            mod = type(obj).__module__ or ""
+        if mod.split(".")[0] not in _KEYABLE:
+            raise _NotKeyable(obj)
+        return NotImplemented
+
+
+@functools.cache
+def code_digest(root: str | None = None) -> str:
+    """BLAKE2b of every ``*.py`` file of the habjax package (path and bytes), or of the
+    package at ``root``: any edit to habjax's code gives a new digest."""
+    base = Path(root) if root is not None else Path(__file__).resolve().parent
+    h = hashlib.blake2b(digest_size=16)
+    for path in sorted(base.rglob("*.py")):
+        h.update(str(path.relative_to(base)).encode())
+        h.update(path.read_bytes())
+    return h.hexdigest()
+
+
+def _environment() -> tuple[Any, ...]:
+    import equinox
+    import jax
+    import jaxlib
+    import numpy as np
+
+    from habjax.cli import _version
+
+    dev = jax.devices()[0]
+    return (
+        jax.__version__,
+        jaxlib.__version__,
+        equinox.__version__,
+        np.__version__,
+        _version(),
+        dev.platform,
+        getattr(dev, "device_kind", ""),
+        dev.client.platform_version,
+        *(str(getattr(jax.config, flag)) for flag in _FLAGS),
+    )
+
+
+def _aval(x: Any) -> tuple[tuple[int, ...], str, bool]:
+    return (tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
+
+
+@dataclasses.dataclass(frozen=True)
+class _Aval:
+    """An array argument in the key: shape, dtype, weak type (a pytree leaf)."""
+
+    spec: tuple[tuple[int, ...], str, bool]
+
+
+class AotFunction:
+    """``fn`` compiled once per (static arguments, argument shapes) and, when the
+    persistent cache is on, stored and loaded across processes (:func:`aot_jit`)."""
+
+    def __init__(self, fn: Callable[..., Any]) -> None:
+        import equinox as eqx
+
+        self._fn = fn
+        self._name = f"{fn.__module__}.{fn.__qualname__}"
+        self._plain = eqx.filter_jit(fn)
+        self._memo: dict[Any, Any] = {}
+        #: Counters (tests, benchmarks): compiled here, loaded from disk, stored.
+        self.stats = {"compiled": 0, "loaded": 0, "stored": 0}
+        functools.update_wrapper(self, fn)
+
+    def __call__(self, *args: Any, **kwargs: Any) -> Any:
+        import equinox as eqx
+        import jax
+
+        dyn, static = eqx.partition((args, kwargs), eqx.is_array)
+        leaves, dyn_def = jax.tree_util.tree_flatten(dyn)
+        static_leaves, static_def = jax.tree_util.tree_flatten(static)
+        try:
+            local = (
+                dyn_def,
+                static_def,
+                tuple((type(s), s) for s in static_leaves),
+                tuple(_aval(x) for x in leaves),
+            )
+            hash(local)
+        except TypeError:  # an unhashable static part: filter_jit says why
+            return self._plain(*args, **kwargs)
+        entry = self._memo.get(local)
+        if entry is None:
+            entry, path = self._prepare(leaves, dyn_def, static)
+            if path is not None:  # loaded from disk: its first call proves it runs
+                try:
+                    out = entry[0](*leaves)
+                except jax.errors.JaxRuntimeError:  # not runnable here: compile afresh
+                    path.unlink(missing_ok=True)
+                    entry = self._compile(leaves, dyn_def, static, None)[0]
+                    out = entry[0](*leaves)
+                self._memo[local] = entry
+                return self._unflatten(entry, out)
+            self._memo[local] = entry
+        return self._unflatten(entry, entry[0](*leaves))
+
+    @staticmethod
+    def _unflatten(entry: tuple[Any, Any, Any], out: Any) -> Any:
+        import equinox as eqx
+        import jax
+
+        _, out_def, out_static = entry
+        return eqx.combine(jax.tree_util.tree_unflatten(out_def, list(out)), out_static)
+
+    def disk_key(self, *args: Any, **kwargs: Any) -> str | None:
+        """The disk cache's key of a call with these arguments (None: not keyable)."""
+        import equinox as eqx
+        import jax
+
+        dyn, static = eqx.partition((args, kwargs), eqx.is_array)
+        leaves, dyn_def = jax.tree_util.tree_flatten(dyn)
+        return self._disk_key(leaves, dyn_def, static)
+
+    def _prepare(
+        self, leaves: list[Any], dyn_def: Any, static: Any
+    ) -> tuple[tuple[Any, Any, Any], Path | None]:
+        """The compiled program, and its file when it was loaded from the disk cache;
+        else compiled (and stored)."""
+        from habjax.cache import aot_cache_dir
+
+        directory = aot_cache_dir()
+        key = self._disk_key(leaves, dyn_def, static) if directory is not None else None
+        path = directory / f"{key}.bin" if directory is not None and key else None
+        if path is not None:
+            loaded = _load(path, len(leaves))
+            if loaded is not None:
+                self.stats["loaded"] += 1
+                return loaded, path
+        entry, serialized = self._compile(leaves, dyn_def, static, key)
+        if path is not None and serialized is not None:
+            _store(path, serialized)
+            self.stats["stored"] += 1
+        return entry, None
+
+    def _disk_key(self, leaves: list[Any], dyn_def: Any, static: Any) -> str | None:
+        """The key of the disk entry, or None when the static part cannot be keyed."""
+        import equinox as eqx
+        import jax
+
+        avals = jax.tree_util.tree_unflatten(dyn_def, [_Aval(_aval(x)) for x in leaves])
+        head = (self._name, code_digest(), _environment())
+        buf = io.BytesIO()
+        try:
+            _KeyPickler(buf, protocol=5).dump((head, eqx.combine(avals, static)))
+        except (_NotKeyable, pickle.PicklingError, TypeError, AttributeError):
+            return None
+        return hashlib.blake2b(buf.getvalue(), digest_size=20).hexdigest()
+
+    def _compile(
+        self, leaves: list[Any], dyn_def: Any, static: Any, key: str | None
+    ) -> tuple[tuple[Any, Any, Any], bytes | None]:
+        """Trace, lower and compile ``fn``; with a disk ``key``, also serialise it.
+
+        The program is named after the key (``jit_habjax_aot_<key>``), so JAX's
+        persistent cache, whose key covers the module's name, never hands back an
+        executable loaded from it: such a one serialises without its code here."""
+        import equinox as eqx
+        import jax
+
+        box: dict[str, Any] = {}
+
+        def flat(*lv: Any) -> tuple[Any, ...]:
+            args, kwargs = eqx.combine(jax.tree_util.tree_unflatten(dyn_def, lv), static)
+            out_dyn, out_static = eqx.partition(self._fn(*args, **kwargs), eqx.is_array)
+            out_leaves, box["def"] = jax.tree_util.tree_flatten(out_dyn)
+            box["static"] = out_static
+            return tuple(out_leaves)
+
+        if key is not None:
+            flat.__name__ = flat.__qualname__ = f"habjax_aot_{key[:24]}"
+        compiled = jax.jit(flat).lower(*leaves).compile()
+        self.stats["compiled"] += 1
+        entry = (compiled, box["def"], box["static"])
+        if key is None:
+            return entry, None
+        try:
+            from jax.experimental.serialize_executable import serialize
+
+            exe, _, _ = serialize(compiled)
+            skeleton = jax.tree_util.tree_unflatten(box["def"], [0] * box["def"].num_leaves)
+            blob = pickle.dumps((exe, skeleton, box["static"]), protocol=5)
+        except Exception:  # not serialisable here (a backend, a constant): in-process only
+            return entry, None
+        return entry, blob
+
+
+def _load(path: Path, n_in: int) -> tuple[Any, Any, Any] | None:
+    """A stored entry loaded onto the default backend, or None (absent, unreadable)."""
+    import jax
+    from jax.experimental.serialize_executable import deserialize_and_load
+
+    try:
+        exe, skeleton, out_static = pickle.loads(path.read_bytes())
+        out_def = jax.tree_util.tree_structure(skeleton)
+        in_tree = jax.tree_util.tree_structure((tuple([0] * n_in), {}))
+        out_tree = jax.tree_util.tree_structure(
+            tuple([0] * len(jax.tree_util.tree_leaves(skeleton)))
+        )
+        compiled = deserialize_and_load(exe, in_tree, out_tree)
+    except Exception:  # absent, truncated, from another build: compile afresh
+        return None
+    with contextlib.suppress(OSError):
+        os.utime(path)  # last use, for the bound on entries
+    return compiled, out_def, out_static
+
+
+def _store(path: Path, blob: bytes) -> None:
+    """Write ``blob`` to ``path`` atomically, then keep the newest :data:`MAX_ENTRIES`."""
+    try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".bin")
+        with os.fdopen(fd, "wb") as f:
+            f.write(blob)
+        os.replace(tmp, path)
+        entries = sorted(path.parent.glob("*.bin"), key=lambda p: p.stat().st_mtime)
+        for old in entries[:-MAX_ENTRIES]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        with contextlib.suppress(OSError, UnboundLocalError):
+            os.unlink(tmp)
+
+
+def aot_jit(fn: Callable[..., Any]) -> AotFunction:
+    """``equinox.filter_jit(fn)`` whose compiled programs are also kept on disk in the
+    user cache when the persistent cache is on (module docstring)."""
+    return AotFunction(fn)
