@@ -262,7 +262,7 @@ _TABLE: tuple[Input, ...] = (
           "habjax-vehicle/1): the physics profile flies its drag law, fill correction, "
           "parachute CdA and slope and burst diameter, and an ensemble samples their fitted "
           "distributions (implies --profile physics; the server takes a registered name)",
-          kind="text", owner="run", group=_PHYS, metavar="FILE"),
+          kind="text", owner="run", api=True, group=_PHYS, metavar="FILE"),
     # --- engine and ensemble --------------------------------------------------------
     Input("winds", "", "GRIB2 / NetCDF file, CUSF .dat directory, sounding (Wyoming CSV, "
           "Iowa JSON, IGRA2) or telemetry log (EOSS, auto_rx, SondeHub); or a forecast: "

@@ -341,7 +341,12 @@ class ServerState:
         """The request's values, checked against the winds in use now, which it keeps
         (under ``_served``) for its flight and its answer."""
         served = self.served
-        req = parse_request(data, max_members=self.limits.max_members, terrain=self.ground_at)
+        req = parse_request(
+            data,
+            max_members=self.limits.max_members,
+            terrain=self.ground_at,
+            vehicles=self.vehicles,
+        )
         if "ground_altitude" in req and self.terrain is not None:
             raise request_error(
                 "Invalid value for parameter 'ground_altitude': the server lands on its terrain."
@@ -350,13 +355,8 @@ class ServerState:
             if math.floor(req["dataset"] / 3600.0) * 3600.0 != served.dataset_posix_s:
                 raise APIError("InvalidDatasetException", 404, "No matching dataset found.")
         self._check_winds(req, served.domain)
-        if "vehicle" in req:  # a registered name, never a file (serve --vehicle NAME=FILE)
-            from habjax.learned_flight import pick_vehicle
-
-            try:
-                req["_vehicle"] = pick_vehicle(self.vehicles, req["vehicle"])
-            except InputError as exc:
-                raise input_error(exc) from None
+        if "vehicle" in req:  # a registered name (parse_request checked it)
+            req["_vehicle"] = self.vehicles[req["vehicle"]]
         req["_served"] = served
         return req
 

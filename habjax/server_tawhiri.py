@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 import re
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from datetime import UTC, datetime
 from typing import Any
 
@@ -219,15 +219,18 @@ def parse_request(
     *,
     max_members: int = 100_000,
     terrain: Callable[[float, float], float] | None = None,
+    vehicles: Collection[str] = (),
 ) -> dict[str, Any]:
     """Parse a ``/api/v1/`` query (or one item of a batch) as Tawhiri does (POSIX
     seconds for datetimes), plus habjax's ``members``, ``seed`` and ``ground_altitude``.
     Casts and ranges come from :mod:`habjax.inputs` (Tawhiri's own where it differs);
     ``terrain(lat, lon) -> m`` gives the default launch altitude (0 m without it).
+    ``vehicles``: the learned-vehicle names a ``vehicle`` parameter may pick (the
+    server's registry; none by default).
     Raises :class:`APIError` (from the :class:`ParameterError` of the input, by
     :func:`input_error`)."""
     try:
-        return _parse(data, max_members, terrain)
+        return _parse(data, max_members, terrain, vehicles)
     except ParameterError as exc:
         raise input_error(exc) from None
 
@@ -236,6 +239,7 @@ def _parse(
     data: Mapping[str, Any],
     max_members: int,
     terrain: Callable[[float, float], float] | None,
+    vehicles: Collection[str] = (),
 ) -> dict[str, Any]:
     req: dict[str, Any] = {"version": TAWHIRI_API_VERSION}
     req["launch_latitude"] = _param(data, "launch_latitude")
@@ -250,7 +254,7 @@ def _parse(
     alt = req["launch_altitude"]
     above = lambda x: alt < x  # noqa: E731
     if "vehicle" in data:
-        _vehicle_flight(data, req)
+        _vehicle_flight(data, req, vehicles)
     elif req["profile"] == PROFILE_STANDARD:
         req["ascent_rate"] = _rate(data, "ascent_rate")
         req["burst_altitude"] = _param(data, "burst_altitude", also=above)
@@ -279,7 +283,7 @@ def _parse(
     return req
 
 
-def _vehicle_flight(data: Mapping[str, Any], req: dict[str, Any]) -> None:
+def _vehicle_flight(data: Mapping[str, Any], req: dict[str, Any], names: Collection[str]) -> None:
     """The physics flight of a learned vehicle (``vehicle=NAME``, a name the server
     registered): ``standard_profile`` only; ``balloon`` (a catalogue key with a burst
     diameter) and ``payload_mass`` [kg] required, ``gas`` (helium) and ``neck_lift`` [kg]
@@ -289,6 +293,12 @@ def _vehicle_flight(data: Mapping[str, Any], req: dict[str, Any]) -> None:
     from habjax.balloon import BALLOONS, GASES
 
     req["vehicle"] = str(data["vehicle"])[:64]
+    if req["vehicle"] not in names:  # a registered name, never a file
+        have = ", ".join(sorted(names)) or "none (the server has no --vehicle)"
+        raise request_error(
+            f"Invalid value for parameter 'vehicle': unknown {req['vehicle']!r}; allowed: {have}.",
+            "vehicle",
+        )
     if req["profile"] != PROFILE_STANDARD:
         raise request_error(
             "Invalid value for parameter 'vehicle': a learned vehicle flies standard_profile "

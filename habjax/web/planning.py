@@ -262,7 +262,8 @@ def parse_plan(raw: Mapping[str, Any], engine: WebEngine) -> Plan:
     seed = int(number_field(data, "seed", 0, 2**31 - 1, 0))
     if members != float(data.get("members", members)):
         raise bad_value("members", data["members"], f"a whole number 1 to {engine.max_members}")
-    tawhiri = {k: v for k, v in data.items() if k not in ("members", "seed")}
+    # The page picks its vehicle itself (below), for the physics profile.
+    tawhiri = {k: v for k, v in data.items() if k not in ("members", "seed", "vehicle")}
     try:
         req = parse_request(tawhiri, max_members=engine.max_members, terrain=engine.ground_at)
     except APIError as err:
