@@ -33,7 +33,9 @@ def ground_bound_m(ground_fn: object) -> Array | None:
     top: Array | None = None
     t = ground_fn
     while isinstance(t, Terrain):
-        m = jnp.nanmax(jnp.asarray(t.heights_m, jnp.float32))
+        h = jnp.asarray(t.heights_m, jnp.float32)
+        # A grid of voids only (a box off the DEM) bounds nothing: -inf, not NaN.
+        m = jnp.max(jnp.where(jnp.isnan(h), -jnp.inf, h))
         top = m if top is None else jnp.maximum(top, m)
         if t.fallback is None:
             top = jnp.maximum(top, jnp.float32(t.outside_m))

@@ -126,8 +126,10 @@ def test_decimation_caps_memory(dem_dir, jb):
 def test_bad_inputs_name_the_field(tmp_path, dem_dir):
     with pytest.raises(TerrainError, match="no such file"):
         load_terrain(tmp_path / "missing.tif")
-    with pytest.raises(TerrainError, match="no DEM data in the box"):
-        load_terrain(dem_dir / "jacksboro.tif", bbox=(10.0, 10.0, 11.0, 11.0))
+    # A box the DEM does not meet is not an error (issue 10): the fallback, flagged.
+    off = load_terrain(dem_dir / "jacksboro.tif", bbox=(10.0, 10.0, 11.0, 11.0))
+    assert "no DEM data in 10.00..11.00 N" in off.describe()
+    assert off.height(10.5, 10.5) == 0.0 and not off.covers(10.5, 10.5)
     with pytest.raises(TerrainError, match="bbox"):
         load_terrain(dem_dir / "jacksboro.tif", bbox=(37.0, -84.0, 36.0, -83.0))
     bad = tmp_path / "N36W085.hgt"

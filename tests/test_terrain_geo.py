@@ -18,7 +18,7 @@ from global_land_mask import globe
 from scipy.interpolate import RegularGridInterpolator
 
 from habjax.prediction import Flight, Launch, predict, predict_ensemble
-from habjax.terrain import load_terrain
+from habjax.terrain import TerrainSetting, load_terrain
 from habjax.terrain.coast import coastlines_geojson
 from habjax.terrain.landmask import GridMask, is_water
 
@@ -119,6 +119,14 @@ def test_ensemble_members_land_on_the_terrain_under_them(gfs, jb_tif):
     ref = RegularGridInterpolator((jb["lat"], jb["lon"]), jb["z"])
     np.testing.assert_allclose(alt[inside], ref(np.c_[lat[inside], lon[inside]]), atol=1.0)
     assert np.ptp(alt[inside]) > 50.0  # they land on different hills
+    # Partial coverage: the members that come down off the DEM land on the fallback
+    # (0 m here), and the ensemble's fraction outside the terrain counts exactly them.
+    counted = np.asarray(r.ended) & ~np.asarray(r.left_domain)
+    off = counted & ~inside
+    assert off.sum() >= 5
+    np.testing.assert_allclose(alt[off], 0.0, atol=1.0)
+    frac = ens.geography["fraction_outside_terrain"]
+    assert frac == pytest.approx(off.sum() / counted.sum(), abs=1e-12)
 
 
 def test_omitted_launch_altitude_is_the_terrain_height(gfs, jb_tif):
@@ -223,3 +231,78 @@ def test_server_terrain_setting(monkeypatch, gfs, jb_tif):
     lat, lon = last["latitude"], last["longitude"] - 360.0
     assert jb["lon"][0] < lon < jb["lon"][-1] and jb["lat"][0] < lat < jb["lat"][-1]
     assert last["altitude"] == pytest.approx(float(ref((lat, lon))), abs=1.0)
+
+
+# The quick-start launch: it lands in the Atlantic off Delmarva, and its 300 km box is
+# 500 km east of the Jacksboro DEM: no DEM data at all where it flies.
+QUICK = (38.0, -77.0)
+
+
+@pytest.fixture(scope="module")
+def orog(shared_data):
+    """GFS surface height (``orog`` of the real gfs.grb): the coarse fallback."""
+    grb = require_path(shared_data / "winds" / "gfs-grib2" / "gfs.grb")
+    return grb, load_terrain(grb)
+
+
+def test_a_flight_off_the_dem_flies_on_the_fallback(gfs, jb_tif, orog):
+    """A box the DEM does not meet flies on the fallback, flagged (it raised "no DEM
+    data in the box"): 0 m without one; with the GFS orog fallback the launch stands on
+    orog and every landing is the orog height under it, single flight and ensemble."""
+    grb, oro = orog
+    p = predict(Launch(*QUICK, None, T0), Flight(), gfs, terrain=jb_tif)
+    g = p.to_dict()["ground"]
+    assert g["model"] == "terrain" and g["outside_terrain"] is True
+    assert g["source"] == "constant" and g["altitude"] == 0.0 and g["water"] is True
+    assert p.launch.altitude_m == 0.0
+    assert p.landing["altitude"] == pytest.approx(0.0, abs=1.0)
+
+    on_orog = TerrainSetting(str(jb_tif), str(grb))
+    ens = predict_ensemble(Launch(*QUICK, None, T0), Flight(), gfs, members=16, terrain=on_orog)
+    at = lambda lat, lon: np.asarray(oro.height(np.asarray(lat), np.asarray(lon)), np.float64)
+    det = ens.deterministic
+    assert det.launch.altitude_m == pytest.approx(float(at([QUICK[0]], [QUICK[1]])[0]), abs=0.01)
+    assert det.launch.altitude_m > 20.0  # the 2.5 degree grid's land at the launch
+    land = det.landing
+    want = float(at([land["latitude"]], [land["longitude"]])[0])
+    assert land["altitude"] == pytest.approx(want, abs=1.0)
+    assert det.ground["outside_terrain"] is True and det.ground["source"] == oro.name
+    assert ens.to_dict()["ensemble"]["fraction_outside_terrain"] == 1.0
+    r = ens.run.results
+    ok = np.asarray(r.landed)
+    assert ok.sum() >= 12
+    lat, lon = np.asarray(r.land_lat_deg)[ok], np.asarray(r.land_lon_deg)[ok]
+    np.testing.assert_allclose(np.asarray(r.land_alt_m)[ok], at(lat, lon), atol=1.0)
+
+
+def test_cli_batch_and_server_terrain_off_the_dem(shared_data, gfs, jb_tif, orog, tmp_path):
+    """The same off-DEM flight through ``habjax predict`` (its JSON flag) and ``habjax
+    batch`` (a row, not an error); the server's terrain, cut to the winds' domain, which
+    the Salish Sea DEM does not meet, is the orog fallback there (it refused to start)."""
+    from dem_files import topobathy
+
+    from habjax.batch import read_rows
+    from habjax.cli import main
+    from habjax.server import load_server_terrain
+
+    grb, oro = orog
+    winds = str(shared_data / "winds" / "gfs-2026050118z")
+    where = ["--launch-latitude", str(QUICK[0]), "--launch-longitude", str(QUICK[1])]
+    out = tmp_path / "p.json"
+    argv = ["predict", *where, "--launch-datetime", T0, "--winds", winds]
+    assert main([*argv, "--terrain", str(jb_tif), "--out", str(out)]) == 0
+    g = json.loads(out.read_text())["ground"]
+    assert g["outside_terrain"] is True and g["altitude"] == 0.0
+    rows_csv = tmp_path / "b.csv"
+    argv = ["batch", "--name", "q", *where, "--start", T0, "--end", T0, "--every", "3h"]
+    argv += ["--members", "16", "--winds", winds, "--terrain", str(jb_tif)]
+    assert main([*argv, "--terrain-fallback", str(grb), "--out", str(rows_csv)]) == 0
+    (row,) = read_rows(rows_csv)
+    assert row["status"] == "ok", row
+    assert float(row["water_probability"]) > 0.5
+
+    tb_tif = write_geotiff(tmp_path / "salish.tif", topobathy())
+    terrain = load_server_terrain(str(tb_tif), gfs, str(grb))
+    lat, lon = np.array([QUICK[0], 40.0]), np.array([QUICK[1], -80.0])
+    assert not terrain.covers(lat, lon).any()
+    np.testing.assert_allclose(terrain.height(lat, lon), oro.height(lat, lon), atol=1e-6)

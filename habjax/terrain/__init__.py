@@ -17,10 +17,11 @@ import importlib
 from typing import Any
 
 #: Each name's module, imported on first use (PEP 562): ``habjax.terrain.fetch`` and
-#: ``habjax terrain --help`` do not import jax through ``grid.py``.
+#: ``habjax terrain --help`` do not import jax; only ``grid.py`` (the jit-able lookup)
+#: does, and ``load.py`` imports it only where it builds a Terrain.
 _WHERE = {
     "Terrain": "grid",
-    "TerrainError": "grid",
+    "TerrainError": "errors",
     "terrain_from_grid": "grid",
     "DEFAULT_MAX_CELLS": "load",
     "DEFAULT_RADIUS_KM": "load",

@@ -30,21 +30,11 @@ import numpy as np
 from jax import Array, lax
 from jax.typing import ArrayLike
 
-from habjax.inputs import InputError
+from habjax.terrain.errors import TerrainError
 
 __all__ = ["Terrain", "TerrainError", "terrain_from_grid"]
 
 _SNAP = 1e-4  # fraction of a cell treated as on the node [-]
-
-
-class TerrainError(InputError):
-    """A terrain file, directory or request that cannot be used; the message names it.
-    An :class:`~habjax.inputs.InputError` of the ``terrain`` input (or ``field``:
-    ``terrain_fallback``), so the CLI names ``--terrain`` and exits 2."""
-
-    def __init__(self, problem: str, field: str = "terrain"):
-        label = field.replace("_", " ")
-        super().__init__(field, None, "a DEM file or directory", problem, label=label)
 
 
 class Terrain(eqx.Module):

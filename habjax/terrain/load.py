@@ -16,13 +16,17 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from habjax.catalogue import TERRAIN_RADIUS_KM as DEFAULT_RADIUS_KM
 from habjax.geodesy import bbox_around
-from habjax.terrain.grid import Terrain, TerrainError, terrain_from_grid
+from habjax.terrain.errors import TerrainError
 from habjax.terrain.sources import DEM_SUFFIXES, DemSource, open_source
+
+if TYPE_CHECKING:  # the jit-able grid (jax) loads only where a Terrain is built
+    from habjax.terrain.grid import Terrain
 
 __all__ = [
     "CACHE",
@@ -33,6 +37,7 @@ __all__ = [
     "load_terrain",
     "bbox_around",
     "from_settings",
+    "off_dem",
     "DEFAULT_RADIUS_KM",
     "DEFAULT_MAX_CELLS",
     "ENV_TERRAIN",
@@ -90,14 +95,16 @@ def load_fallback(path: str | Path, outside_m: float = 0.0) -> Terrain:
 class Dem:
     """An index of DEM sources (finest first); heights are read only by :meth:`window`."""
 
-    def __init__(self, sources: Sequence[DemSource], name: str) -> None:
-        if not sources:
+    def __init__(self, sources: Sequence[DemSource], name: str, empty_ok: bool = False) -> None:
+        if not sources and not empty_ok:
             raise TerrainError(f"{name}: no DEM files ({', '.join(DEM_SUFFIXES)})")
         self.sources = sorted(sources, key=lambda s: s.dlat_deg)
         self.name = name
 
     @property
     def bounds(self) -> tuple[float, float, float, float]:
+        if not self.sources:
+            raise TerrainError(f"{self.name}: no DEM tiles, so no extent; give a box")
         b = np.array([s.bounds for s in self.sources])
         return (
             float(b[:, 0].min()),
@@ -123,16 +130,15 @@ class Dem:
         decimated by an integer factor when it would exceed ``max_cells``. Each node
         takes the first (finest) source that covers it without a void, bilinear in that
         source (exact at coinciding nodes); nodes no source covers are voids, so the
-        lookup uses ``fallback`` there.
+        lookup uses ``fallback`` there. A box no source meets (a flight over the sea,
+        outside every tile) is :func:`off_dem`: the fallback everywhere, flagged.
         """
+        from habjax.terrain.grid import terrain_from_grid
+
         s, w, n, e = _check_bbox(bbox)
         hits = self._hits((s, w, n, e))
         if not hits:
-            b = self.bounds
-            raise TerrainError(
-                f"{self.name}: no DEM data in the box {s:.3f}..{n:.3f} N, {w:.3f}..{e:.3f} E"
-                f" (the DEM covers {b[0]:.3f}..{b[2]:.3f} N, {b[1]:.3f}..{b[3]:.3f} E)"
-            )
+            return off_dem(self.name, (s, w, n, e), fallback=fallback, outside_m=outside_m)
         ref = hits[0]
         d_lat, d_lon = ref.dlat_deg, ref.dlon_deg
         # Clip the box to what the sources cover, so a small DEM gives a small grid.
@@ -170,6 +176,26 @@ class Dem:
             out[todo] = vals[todo]
         names = ", ".join(sorted({h.name for h in hits})[:3]) + ("..." if len(hits) > 3 else "")
         return terrain_from_grid(lat, lon, out, name=names, fallback=fallback, outside_m=outside_m)
+
+
+def off_dem(
+    name: str,
+    bbox: tuple[float, float, float, float],
+    *,
+    fallback: Terrain | None = None,
+    outside_m: float = 0.0,
+) -> Terrain:
+    """The ground of a box the DEM ``name`` has no data in: a 2x2 grid of voids over the
+    box (at most 180 degrees of it in longitude), so every height is the ``fallback``'s
+    (else ``outside_m`` [m]) and :meth:`~habjax.terrain.grid.Terrain.covers` is False
+    everywhere: each landing is flagged ``outside_terrain`` as on a DEM's voids."""
+    from habjax.terrain.grid import terrain_from_grid
+
+    s, w, n, e = bbox
+    void = np.full((2, 2), np.nan, np.float32)
+    label = f"{name} (no DEM data in {s:.2f}..{n:.2f} N, {w:.2f}..{e:.2f} E)"
+    lat, lon = np.array([s, n]), np.array([w, min(e, w + 180.0)])
+    return terrain_from_grid(lat, lon, void, name=label, fallback=fallback, outside_m=outside_m)
 
 
 def _near(lon: np.ndarray, ref: float) -> np.ndarray:
@@ -223,10 +249,12 @@ def open_dem(path: str | Path, variable: str | None = None) -> Dem:
     """Index a DEM file or a directory of tiles (recursively), or ``"cache"``: the tiles
     of ``habjax terrain fetch`` (:mod:`habjax.terrain.fetch`). Reads no heights."""
     if str(path) == CACHE:
-        from habjax.terrain.fetch import terrain_cache_dir
+        from habjax.terrain.fetch import read_index, terrain_cache_dir
 
         p = terrain_cache_dir(create=False)
         if not any(p.glob("*.tif")):
+            if p.is_dir() and read_index(p)["tiles"]:  # fetched, but all sea: 0 m, flagged
+                return Dem([], f"{p} (sea tiles only)", empty_ok=True)
             raise TerrainError(
                 f"cache: no terrain tiles in {p} yet; fetch them first with "
                 "habjax terrain fetch --around LAT,LON (or --bbox S,W,N,E)"
@@ -267,8 +295,8 @@ def load_terrain(
     dem = path if isinstance(path, Dem) else open_dem(path, variable)
     if bbox is None and around is not None:
         bbox = bbox_around(around[0], around[1], radius_km)
-    if bbox is None:
-        bbox = dem.bounds
+    if bbox is None:  # the DEM's extent; a cache of sea tiles only has none: the globe
+        bbox = dem.bounds if dem.sources else (-90.0, -180.0, 90.0, 180.0)
     if isinstance(fallback, str | Path):
         fallback = load_fallback(fallback, outside_m)
     return dem.window(tuple(bbox), max_cells, fallback=fallback, outside_m=outside_m)  # type: ignore[arg-type]

@@ -24,8 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from habjax.atmosphere import G0_M_S2
-from habjax.terrain.grid import TerrainError
+from habjax.terrain.errors import TerrainError
 
 __all__ = [
     "DemSource",
@@ -252,6 +251,8 @@ class GridFileSource(DemSource):
         lon = np.asarray(da[lon_name].values, np.float64)
         units = str(da.attrs.get("units", "")).replace(" ", "").lower()
         geopotential = "s**-2" in units or "s-2" in units or "s^-2" in units
+        from habjax.atmosphere import G0_M_S2
+
         self.scale = 1.0 / G0_M_S2 if geopotential else 1.0
         self._flip_lat = lat[0] > lat[-1]
         self._flip_lon = lon[0] > lon[-1]
