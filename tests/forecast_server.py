@@ -18,8 +18,11 @@ import os
 import shutil
 import threading
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 WGRIB2_NAMES = {"gh": "HGT", "t": "TMP", "u": "UGRD", "v": "VGRD", "orog": "HGT"}
 CYCLES = {
@@ -218,3 +221,27 @@ def corrupt_message_end(path: Path, offset: int, length: int) -> None:
         fh.write(b"XXXX")
         fh.flush()
         os.fsync(fh.fileno())
+
+
+@contextmanager
+def gfs_bucket(
+    www: Path, env: Any = None, *, cache: Path | None = None, bound: bool = False
+) -> Iterator[ForecastServer]:
+    """The real GFS files of ``../shared/data/winds/gfs-grib2`` laid out under ``www``
+    (:func:`build_tree`) and served on 127.0.0.1; the server carries ``www`` and
+    ``messages`` (per served file). With ``env`` (a ``pytest.MonkeyPatch``):
+    ``$HABJAX_GFS_BASE_URL`` is the server, ``$HABJAX_CACHE_DIR`` is ``cache`` (default
+    ``www``'s sibling ``cache``: empty) and the automatic cache bound is off unless
+    ``bound``. Skips (fails under ``HABJAX_REQUIRE_DATA``) without the shared data."""
+    from tests.conftest import SHARED_DATA, require_path
+
+    messages = build_tree(www, require_path(SHARED_DATA / "winds" / "gfs-grib2"))
+    if env is not None:
+        env.setenv("HABJAX_CACHE_DIR", str(cache or www.parent / "cache"))
+        if not bound:
+            env.setenv("HABJAX_CACHE_MAX_GB", "off")
+    with ForecastServer(www) as srv:
+        if env is not None:
+            env.setenv("HABJAX_GFS_BASE_URL", srv.url)
+        srv.www, srv.messages = www, messages  # type: ignore[attr-defined]
+        yield srv

@@ -20,8 +20,7 @@ import pytest
 from habjax.winds.evict import cache_items, prune
 from habjax.winds.fetch import read_index
 from habjax.winds.forecast import resolve_forecast
-from tests.conftest import SHARED_DATA, require_path
-from tests.forecast_server import ForecastServer, build_tree
+from tests.forecast_server import gfs_bucket
 
 BOX = (30.0, 50.0, -115.0, -95.0)
 A = (datetime(2011, 1, 10, 12, tzinfo=UTC), datetime(2011, 1, 15, 12, tzinfo=UTC))  # cycle, valid
@@ -30,13 +29,7 @@ B = (datetime(2011, 10, 8, 0, tzinfo=UTC), datetime(2011, 10, 11, 0, tzinfo=UTC)
 
 @pytest.fixture()
 def served(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    grib_dir = require_path(SHARED_DATA / "winds" / "gfs-grib2")
-    www = tmp_path / "www"
-    build_tree(www, grib_dir)
-    monkeypatch.setenv("HABJAX_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setenv("HABJAX_CACHE_MAX_GB", "off")
-    with ForecastServer(www) as srv:
-        monkeypatch.setenv("HABJAX_GFS_BASE_URL", srv.url)
+    with gfs_bucket(tmp_path / "www", monkeypatch) as srv:
         yield srv
 
 

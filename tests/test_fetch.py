@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from habjax.winds.fetch import CycleNotPublished, FetchError, fetch_forecast, read_index
-from tests.conftest import REPO_ROOT, SHARED_DATA, require_path
-from tests.forecast_server import ForecastServer, build_tree, corrupt_message_end
+from tests.conftest import REPO_ROOT
+from tests.forecast_server import corrupt_message_end, gfs_bucket
 
 A = "gfs.20111008/00/atmos/gfs.t00z.pgrb2.0p25.f072"  # cycle 2011-10-08 00Z, +72 h
 B = "gfs.20110110/12/atmos/gfs.t12z.pgrb2.0p25.f120"  # cycle 2011-01-10 12Z, +120 h
@@ -24,11 +24,8 @@ B = "gfs.20110110/12/atmos/gfs.t12z.pgrb2.0p25.f120"  # cycle 2011-01-10 12Z, +1
 
 @pytest.fixture()
 def served(tmp_path: Path):
-    grib_dir = require_path(SHARED_DATA / "winds" / "gfs-grib2")
-    www = tmp_path / "www"
-    msgs = build_tree(www, grib_dir)
-    with ForecastServer(www) as srv:
-        yield srv, www, msgs
+    with gfs_bucket(tmp_path / "www") as srv:
+        yield srv, srv.www, srv.messages
 
 
 def _wanted(msgs: list[dict]) -> list[dict]:
@@ -59,7 +56,15 @@ def _expected_bytes(www: Path, stem: str, msgs: list[dict]) -> bytes:
 def test_byte_range_subset_is_exactly_the_needed_messages(served, tmp_path: Path) -> None:
     srv, www, msgs = served
     root = tmp_path / "cache"
-    res = fetch_forecast("gfs-0p25", "2011-10-08T00", [72], base_url=srv.url, root=root)
+    seen: list[tuple[int, int]] = []
+    res = fetch_forecast(
+        "gfs-0p25",
+        "2011-10-08T00",
+        [72],
+        base_url=srv.url,
+        root=root,
+        progress=lambda done, total: seen.append((done, total)),
+    )
     (path,) = res.files
     assert path == root / "gfs-0p25" / "2011100800" / "gfs.t00z.pgrb2.0p25.f072.grib2"
     body = path.read_bytes()
@@ -67,6 +72,7 @@ def test_byte_range_subset_is_exactly_the_needed_messages(served, tmp_path: Path
     assert len(_wanted(msgs[A])) == 4 * 26 + 1  # gh, t, u, v on 26 levels, surface height
     assert len(_wanted_messages(msgs[A])) == 3 * 26 + 1  # u and v share a message
     assert res.bytes_downloaded == len(body) < 0.6 * (www / A).stat().st_size
+    assert seen[-1][0] == len(body)  # progress(done, total) [bytes] reached the end
     gets = [r for r in srv.log if r[0] == "GET" and r[1] == "/" + A]
     assert gets and all(r[2] is not None and r[2].startswith("bytes=") for r in gets)
     rec = read_index(root)["files"]["gfs-0p25/2011100800/gfs.t00z.pgrb2.0p25.f072.grib2"]

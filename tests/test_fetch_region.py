@@ -18,8 +18,7 @@ from habjax.winds.crop import box_covers
 from habjax.winds.fetch import fetch_forecast, read_index
 from habjax.winds.forecast import resolve_forecast
 from habjax.winds.gridded import read_gridded
-from tests.conftest import SHARED_DATA, require_path
-from tests.forecast_server import ForecastServer, build_tree
+from tests.forecast_server import gfs_bucket
 
 CYCLE = datetime(2011, 10, 8, 0, tzinfo=UTC)  # gfs.grb: +72 h
 BOX = (30.0, 50.0, -115.0, -95.0)
@@ -27,14 +26,8 @@ BOX = (30.0, 50.0, -115.0, -95.0)
 
 @pytest.fixture()
 def served(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    grib_dir = require_path(SHARED_DATA / "winds" / "gfs-grib2")
-    www = tmp_path / "www"
-    build_tree(www, grib_dir)
-    monkeypatch.setenv("HABJAX_CACHE_DIR", str(tmp_path / "cache"))
-    monkeypatch.setenv("HABJAX_CACHE_MAX_GB", "off")
-    with ForecastServer(www) as srv:
-        monkeypatch.setenv("HABJAX_GFS_BASE_URL", srv.url)
-        srv.grib = www / "gfs.20111008/00/atmos/gfs.t00z.pgrb2.0p25.f072"  # type: ignore[attr-defined]
+    with gfs_bucket(tmp_path / "www", monkeypatch) as srv:
+        srv.grib = srv.www / "gfs.20111008/00/atmos/gfs.t00z.pgrb2.0p25.f072"  # type: ignore[attr-defined]
         yield srv
 
 

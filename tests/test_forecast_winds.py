@@ -13,20 +13,14 @@ import pytest
 from habjax.winds.fetch import read_index
 from habjax.winds.forecast import WindsProvider, hours_for, resolve_forecast
 from habjax.winds.sources import MODELS
-from tests.conftest import SHARED_DATA, require_path
-from tests.forecast_server import ForecastServer, build_tree
+from tests.forecast_server import gfs_bucket
 
 VALID_A = datetime(2011, 10, 11, 0, tzinfo=UTC).timestamp()  # cycle 2011-10-08 00Z +72 h
 
 
 @pytest.fixture()
 def served(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
-    grib_dir = require_path(SHARED_DATA / "winds" / "gfs-grib2")
-    www = tmp_path / "www"
-    build_tree(www, grib_dir)
-    monkeypatch.setenv("HABJAX_CACHE_DIR", str(tmp_path / "cache"))
-    with ForecastServer(www) as srv:
-        monkeypatch.setenv("HABJAX_GFS_BASE_URL", srv.url)
+    with gfs_bucket(tmp_path / "www", monkeypatch, bound=True) as srv:
         yield srv
 
 

@@ -17,8 +17,7 @@ import pytest
 
 from habjax.server import ServerLimits, ServerThread, create_app
 from habjax.winds.forecast import WindsProvider
-from tests.conftest import SHARED_DATA, require_path
-from tests.forecast_server import CYCLES, ForecastServer, build_tree
+from tests.forecast_server import CYCLES, gfs_bucket
 
 CYCLE_A = datetime(2011, 1, 10, 12, tzinfo=UTC)  # +120 h valid 2011-01-15 12Z
 CYCLE_B = datetime(2011, 10, 8, 0, tzinfo=UTC)  # +72 h valid 2011-10-11 00Z
@@ -36,20 +35,16 @@ QUERY = {
 @pytest.fixture()
 def mirror(tmp_path: Path, monkeypatch: pytest.MonkeyPatch):
     """The bucket with cycle A only; ``publish()`` adds cycle B's file and .idx."""
-    grib_dir = require_path(SHARED_DATA / "winds" / "gfs-grib2")
     www, held = tmp_path / "www", tmp_path / "unpublished"
-    build_tree(www, grib_dir)
-    held.mkdir()
-    for ext in ("", ".idx"):
-        shutil.move(www / (STEM_B + ext), held / Path(STEM_B + ext).name)
-    monkeypatch.setenv("HABJAX_CACHE_DIR", str(tmp_path / "cache"))
 
     def publish() -> None:
         for ext in ("", ".idx"):  # the .idx last, as the buckets do
             shutil.move(held / Path(STEM_B + ext).name, www / (STEM_B + ext))
 
-    with ForecastServer(www) as srv:
-        monkeypatch.setenv("HABJAX_GFS_BASE_URL", srv.url)
+    with gfs_bucket(www, monkeypatch, bound=True) as srv:
+        held.mkdir()
+        for ext in ("", ".idx"):  # not yet published: held back before any request
+            shutil.move(www / (STEM_B + ext), held / Path(STEM_B + ext).name)
         srv.publish = publish  # type: ignore[attr-defined]
         yield srv
 

@@ -76,6 +76,25 @@ def server(bucket, tmp_path, monkeypatch):
         yield srv
 
 
+def test_terrain_package_and_help_import_no_jax():
+    """``import habjax.terrain`` (settings, indexing, fetching) and ``habjax terrain
+    --help`` leave jax unloaded: only building a Terrain (the jit-able lookup) needs it."""
+    code = (
+        "import sys, json, contextlib, io\n"
+        "import habjax.terrain, habjax.terrain.fetch\n"
+        "from habjax.cli import main\n"
+        "with contextlib.redirect_stdout(io.StringIO()):\n"
+        "    rc = [main(['terrain', '--help']), main(['terrain', 'fetch', '--help'])]\n"
+        "print(json.dumps([rc, 'jax' in sys.modules, 'equinox' in sys.modules]))"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert out.returncode == 0, out.stderr
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == [[0, 0], False, False]
+
+
 def test_tile_names_follow_the_bucket_layout():
     assert tile_name(36, -85) == "Copernicus_DSM_COG_30_N36_00_W085_00_DEM"
     assert tile_name(-14, 172) == "Copernicus_DSM_COG_30_S14_00_E172_00_DEM"
@@ -86,7 +105,8 @@ def test_tile_names_follow_the_bucket_layout():
 
 
 def test_fetch_lands_the_real_values_in_the_cache(server, jb):
-    res = fetch_tiles(JB_BOX)
+    seen: list[tuple[int, int]] = []
+    res = fetch_tiles(JB_BOX, progress=lambda done, total: seen.append((done, total)))
     assert res.tiles == {JB_TILE: "tile"} and res.downloaded == [JB_TILE]
     gets = [(m, p) for m, p, _ in server.log]
     assert ("GET", "/tileList.txt") in gets and ("GET", _path(JB_TILE)) in gets
@@ -95,6 +115,9 @@ def test_fetch_lands_the_real_values_in_the_cache(server, jb):
     rec = read_index()["tiles"][JB_TILE]
     assert rec["md5"] == server.httpd.etags[_path(JB_TILE)]
     assert rec["size"] == (server.root / JB_TILE / f"{JB_TILE}.tif").stat().st_size
+    # progress(done, total) [bytes]: rising to the tile's size.
+    assert seen[-1] == (rec["size"], rec["size"]) and len(seen) >= 2
+    assert all(a[0] < b[0] for a, b in zip(seen, seen[1:], strict=False))
     # --terrain cache: the tile's heights are the Jacksboro DEM's at its nodes.
     t = load_terrain("cache", bbox=JB_BOX)
     lat, lon = np.meshgrid(jb["lat"][::7], jb["lon"][::7], indexing="ij")
@@ -164,6 +187,29 @@ def test_an_ocean_tile_is_sea_level_and_flagged(server):
     assert bool(t.covers(lat, lon)[1]) and h[1] == pytest.approx(tb["z"][sub].max(), abs=30.0)
 
 
+def test_a_box_without_cached_tiles_is_the_fallback_flagged(server, jb):
+    """--terrain cache where no cached tile reaches (it raised): a cache of sea tiles
+    only, then a cache holding the Jacksboro tile and a box 500 km east of it. The
+    ground there is the fallback (0 m, or the one given), flagged as outside."""
+    from habjax.terrain import TerrainSetting, terrain_from_grid
+
+    sea_box = (47.1, -125.9, 47.9, -125.1)
+    assert fetch_tiles(sea_box).tiles == {SEA_TILE: "sea"}
+    lat, lon = np.array([47.5, 47.2]), np.array([-125.5, -125.8])
+    t = load_terrain("cache", bbox=sea_box)
+    assert np.all(t.height(lat, lon) == 0.0) and not t.covers(lat, lon).any()
+    fetch_tiles(JB_BOX)
+    t = TerrainSetting("cache").load(around=(38.0, -77.0))
+    lat, lon = np.array([38.0, 37.5]), np.array([-77.0, -75.0])
+    assert np.all(t.height(lat, lon) == 0.0) and not t.covers(lat, lon).any()
+    assert list(t.source_names(lat, lon)) == ["constant", "constant"]
+    # A fallback grid answers there instead (a real one: the Jacksboro heights moved).
+    moved = terrain_from_grid(jb["lat"] + 1.5, jb["lon"] + 7.3, jb["z"], name="moved")
+    t = load_terrain("cache", around=(38.0, -77.0), fallback=moved)
+    np.testing.assert_allclose(t.height(lat[:1], lon[:1]), moved.height(lat[:1], lon[:1]))
+    assert not t.covers(lat, lon).any() and t.source_names(lat, lon)[0] == "moved"
+
+
 def test_the_index_survives_a_killed_fetch(server, tmp_path):
     """A fetch killed (SIGKILL) in the middle of its second tile: the index lists the
     first tile only, the second's bytes wait in its .part, and the next run resumes."""
@@ -195,7 +241,7 @@ def test_the_index_survives_a_killed_fetch(server, tmp_path):
     assert set(read_index()["tiles"]) == {first, second}
 
 
-def test_cli_fetch_then_predict_on_the_cache(server, shared_data, tmp_path, jb):
+def test_cli_fetch_then_predict_on_the_cache(server, shared_data, tmp_path, jb, capsys):
     """``habjax terrain fetch --around`` then ``habjax predict --terrain cache``: the
     Jacksboro flight lands on the fetched tile, at the DEM's height there."""
     from conftest import require_path
@@ -203,7 +249,10 @@ def test_cli_fetch_then_predict_on_the_cache(server, shared_data, tmp_path, jb):
 
     from habjax.cli import main
 
-    assert main(["terrain", "fetch", "--around", "36.59,-84.25", "--radius-km", "5"]) == 0
+    fetch = ["terrain", "fetch", "--around", "36.59,-84.25", "--radius-km", "5", "--progress"]
+    assert main(fetch) == 0
+    err = capsys.readouterr().err
+    assert "GLO-90 tiles" in err and "MB" in err  # the byte progress bar (rich, stderr)
     assert main(["terrain", "fetch", "--around", "36.59,-84.25", "--radius-km", "-5"]) == 2
     out = tmp_path / "p.json"
     winds = require_path(shared_data / "winds" / "gfs-2026050118z")

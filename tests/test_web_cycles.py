@@ -18,8 +18,7 @@ import pytest
 from habjax.prediction import Flight, Launch, predict
 from habjax.server import ServerThread, create_app
 from habjax.winds.forecast import WindsProvider, load_fetched, resolve_forecast
-from tests.conftest import SHARED_DATA, require_path
-from tests.forecast_server import ForecastServer, build_tree
+from tests.forecast_server import gfs_bucket
 
 CYCLE_A = "2011-01-10T12:00:00Z"  # +120 h valid 2011-01-15 12Z (the older cycle)
 CYCLE_B = "2011-10-08T00:00:00Z"  # +72 h valid 2011-10-11 00Z (the newest: in use)
@@ -37,15 +36,10 @@ FORM = {
 
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
-    grib_dir = require_path(SHARED_DATA / "winds" / "gfs-grib2")
     tmp = tmp_path_factory.mktemp("web-cycles")
-    www = tmp / "www"
-    build_tree(www, grib_dir)
     mp = pytest.MonkeyPatch()
-    mp.setenv("HABJAX_CACHE_DIR", str(tmp / "cache"))
     try:
-        with ForecastServer(www) as bucket:
-            mp.setenv("HABJAX_GFS_BASE_URL", bucket.url)
+        with gfs_bucket(tmp / "www", mp, bound=True):
             # Both cycles into the cache: A as it was current in January, then B.
             jan = datetime(2011, 1, 15, 12, tzinfo=UTC)
             older = resolve_forecast(

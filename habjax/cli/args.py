@@ -14,9 +14,9 @@ import dataclasses
 import re
 import sys
 from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
 from typing import Any, NoReturn, overload
 
+from habjax.cli.progress import add_progress, progress_bar, show_progress
 from habjax.inputs import INPUTS, Input, InputError, allowed, flag, inputs_of, parse_time
 
 __all__ = [
@@ -285,15 +285,6 @@ def add_ensemble(p: argparse.ArgumentParser, default_members: int) -> None:
             )
 
 
-def add_progress(p: argparse.ArgumentParser) -> None:
-    p.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="progress bar on stderr (default: when stderr is a terminal)",
-    )
-
-
 # --------------------------------------------------------------------------------------
 # Parsed arguments -> habjax objects
 # --------------------------------------------------------------------------------------
@@ -441,19 +432,16 @@ def _forecast_winds(args: argparse.Namespace, t_first: float | None, t_last: flo
     from habjax.winds.forecast import WindsProvider, resolve_forecast
 
     warn = lambda msg: print(f"{args.prog}: warning: {msg}", file=sys.stderr)  # noqa: E731
-    kw = dict(
-        fetch=not args.no_fetch,
-        base_url=args.winds_base_url,
-        progress=show_progress(args) if hasattr(args, "progress") else False,
-        bbox=forecast_box(args),
-    )
+    kw = dict(fetch=not args.no_fetch, base_url=args.winds_base_url, bbox=forecast_box(args))
     try:
         if t_first is None or t_last is None:  # serve: the next day from now
             provider = WindsProvider(args.winds, warn=warn, **kw)
             fw = provider.current()
             args.winds_provider = provider
         else:
-            fw = resolve_forecast(args.winds, t_first, t_last, warn=warn, **kw)
+            shown = show_progress(args) if hasattr(args, "progress") else False
+            with progress_bar(shown, f"{args.winds} download", "bytes", lazy=True) as bar:
+                fw = resolve_forecast(args.winds, t_first, t_last, warn=warn, progress=bar, **kw)
     except ValueError as exc:
         raise UsageError(f"{args.prog}: error: --winds: {exc}") from None
     args.forecast = fw
@@ -498,43 +486,6 @@ def winds_from_args(args: argparse.Namespace, t_first: float | None, t_last: flo
 # --------------------------------------------------------------------------------------
 # Progress and output
 # --------------------------------------------------------------------------------------
-
-
-def show_progress(args: argparse.Namespace) -> bool:
-    return bool(args.progress) if args.progress is not None else sys.stderr.isatty()
-
-
-@contextmanager
-def progress_bar(enabled: bool, description: str) -> Iterator[Callable[[int, int], None] | None]:
-    """A rich progress bar on stderr; yields its ``progress(done, total)`` callback."""
-    if not enabled:
-        yield None
-        return
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        MofNCompleteColumn,
-        Progress,
-        TextColumn,
-        TimeElapsedColumn,
-        TimeRemainingColumn,
-    )
-
-    console = Console(stderr=True)
-    with Progress(
-        TextColumn("{task.description}"),
-        BarColumn(),
-        MofNCompleteColumn(),
-        TimeElapsedColumn(),
-        TimeRemainingColumn(),
-        console=console,
-    ) as prog:
-        task = prog.add_task(description, total=None)
-
-        def update(done: int, total: int) -> None:
-            prog.update(task, completed=done, total=total)
-
-        yield update
 
 
 def write_output(out: str | None, data: str | bytes) -> None:

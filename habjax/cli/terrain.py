@@ -15,13 +15,12 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 from collections.abc import Sequence
 
-__all__ = ["build_parser", "main"]
+from habjax.cli.cache_commands import EXIT_USAGE, add_cache_dir, add_fetch_flags, floats, run
+from habjax.cli.progress import progress_bar, show_progress
 
-EXIT_USAGE = 2
+__all__ = ["EXIT_USAGE", "build_parser", "main"]
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -51,39 +50,17 @@ def build_parser() -> argparse.ArgumentParser:
         "--base-url",
         help=f"tile server root (default ${ENV_BASE_URL}, else {DEFAULT_BASE_URL})",
     )
-    f.add_argument(
-        "--cache-dir",
-        help="cache root (default $HABJAX_CACHE_DIR, $XDG_CACHE_HOME/habjax or ~/.cache/habjax)",
-    )
-    f.add_argument("--retries", type=int, default=3, help="resumed attempts per tile")
-    f.add_argument("--timeout", type=float, default=60.0, help="network timeout [s]")
+    add_fetch_flags(f, "tile")
     f.add_argument(
         "--max-tiles",
         type=int,
         default=DEFAULT_MAX_TILES,
         help=f"refuse a region of more tiles (default {DEFAULT_MAX_TILES}, about 3 MB each)",
     )
-    f.add_argument(
-        "--progress",
-        action=argparse.BooleanOptionalAction,
-        default=None,
-        help="progress bar on stderr (default: when stderr is a terminal)",
-    )
-    f.add_argument("--json", action="store_true", help="print the result as JSON")
     ls = sub.add_parser("list", help="list the cached tiles")
-    ls.add_argument("--cache-dir", help="cache root")
+    add_cache_dir(ls, detail=False)
     ls.add_argument("--json", action="store_true")
     return p
-
-
-def _floats(text: str, n: int, name: str) -> list[float]:
-    try:
-        vals = [float(x) for x in text.split(",")]
-    except ValueError:
-        vals = []
-    if len(vals) != n:
-        raise ValueError(f"{name}: expected {n} comma-separated numbers, got {text!r}")
-    return vals
 
 
 def _fetch(args: argparse.Namespace) -> int:
@@ -99,22 +76,22 @@ def _fetch(args: argparse.Namespace) -> int:
     if not 0.1 <= args.timeout <= 3600:
         raise ValueError(f"--timeout: {args.timeout} is outside the allowed range 0.1 to 3600 s")
     if args.bbox:
-        bbox = tuple(_floats(args.bbox, 4, "--bbox"))
+        bbox = tuple(floats(args.bbox, 4, "--bbox"))
     else:
-        lat, lon = _floats(args.around, 2, "--around")
+        lat, lon = floats(args.around, 2, "--around")
         try:
             bbox = bbox_around(lat, lon, args.radius_km)
         except ValueError as exc:
             raise ValueError(f"--around/--radius-km: {exc}") from None
-    progress = sys.stderr.isatty() if args.progress is None else args.progress
-    res = fetch_tiles(
-        bbox,
-        base=args.base_url,
-        retries=args.retries,
-        timeout_s=args.timeout,
-        max_tiles=args.max_tiles,
-        progress=progress,
-    )
+    with progress_bar(show_progress(args), "GLO-90 tiles", "bytes", lazy=True) as bar:
+        res = fetch_tiles(
+            bbox,
+            base=args.base_url,
+            retries=args.retries,
+            timeout_s=args.timeout,
+            max_tiles=args.max_tiles,
+            progress=bar,
+        )
     summary = {
         "bbox": list(res.bbox),
         "directory": str(res.directory),
@@ -155,21 +132,4 @@ def _list(args: argparse.Namespace) -> int:
 
 def main(argv: Sequence[str]) -> int:
     """Run ``habjax terrain ARGS``; exit status 0, 2 (bad input or a failed fetch), 130."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(list(argv))
-    except SystemExit as exc:
-        return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_USAGE
-    if getattr(args, "cache_dir", None):
-        os.environ["HABJAX_CACHE_DIR"] = args.cache_dir
-    prog = f"habjax terrain {args.action}"
-    try:
-        return _fetch(args) if args.action == "fetch" else _list(args)
-    except (ValueError, OSError) as exc:  # TerrainFetchError, bad flags, disk errors
-        from habjax.io.files import safe_message
-
-        print(f"{prog}: error: {safe_message(exc)}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted (run again to resume)", file=sys.stderr)
-        return 130
+    return run("habjax terrain", build_parser(), argv, {"fetch": _fetch, "list": _list})

@@ -14,18 +14,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
-import sys
 from collections.abc import Sequence
 from typing import Any
 
+from habjax.cli.cache_commands import EXIT_USAGE, add_cache_dir, add_fetch_flags, floats, run
+from habjax.cli.progress import progress_bar, show_progress
 from habjax.geodesy import box_around
 from habjax.winds.sources import MODELS
 
-__all__ = ["ALIASES", "build_parser", "main", "parse_hours"]
+__all__ = ["ALIASES", "EXIT_USAGE", "build_parser", "main", "parse_hours"]
 
 ALIASES = {"gfs": "gfs-0p25", "ecmwf": "ecmwf-ifs", "aifs": "ecmwf-aifs"}
-EXIT_USAGE = 2
 
 
 def parse_hours(text: str, step_h: int = 3) -> list[int]:
@@ -92,17 +91,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="server root (default: the public source; env "
         "HABJAX_GFS_BASE_URL / HABJAX_GEFS_BASE_URL / HABJAX_ECMWF_BASE_URL)",
     )
-    f.add_argument(
-        "--cache-dir",
-        help="cache root (default $HABJAX_CACHE_DIR, $XDG_CACHE_HOME/habjax or ~/.cache/habjax)",
-    )
     f.add_argument("--max-back-cycles", type=int, default=8, help="latest: cycles to go back")
-    f.add_argument("--retries", type=int, default=3, help="resumed attempts per file")
-    f.add_argument("--timeout", type=float, default=60.0, help="network timeout [s]")
-    f.add_argument("--no-progress", action="store_true", help="no progress bar")
-    f.add_argument("--json", action="store_true", help="print the result as JSON")
+    add_fetch_flags(f, "file")
     ls = sub.add_parser("list", help="list the cached forecast cycles")
-    ls.add_argument("--cache-dir", help="cache root")
+    add_cache_dir(ls, detail=False)
     ls.add_argument("--json", action="store_true")
     c = sub.add_parser(
         "cache",
@@ -118,7 +110,7 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--max-gb", type=float, help="--prune: total size bound [GB]")
     c.add_argument("--max-age-days", type=float, help="--prune: unused for longer [days]")
     c.add_argument("--dry-run", action="store_true", help="--prune: only say what would go")
-    c.add_argument("--cache-dir", help="cache root")
+    add_cache_dir(c, detail=False)
     c.add_argument("--json", action="store_true")
     return p
 
@@ -177,16 +169,6 @@ def _cache(args: argparse.Namespace) -> int:
     return 0
 
 
-def _floats(text: str, n: int, name: str) -> list[float]:
-    try:
-        vals = [float(x) for x in text.split(",")]
-    except ValueError:
-        vals = []
-    if len(vals) != n:
-        raise ValueError(f"{name}: expected {n} comma-separated numbers, got {text!r}")
-    return vals
-
-
 def _fetch(args: argparse.Namespace) -> int:
     from habjax.winds.fetch import fetch_forecast
 
@@ -195,23 +177,24 @@ def _fetch(args: argparse.Namespace) -> int:
     members = parse_hours(args.members, 1) if args.members else None
     box = None
     if args.bbox:
-        box = tuple(_floats(args.bbox, 4, "--bbox"))
+        box = tuple(floats(args.bbox, 4, "--bbox"))
     elif args.around:
-        lat, lon = _floats(args.around, 2, "--around")
+        lat, lon = floats(args.around, 2, "--around")
         box = box_around(lat, lon, args.radius_km)
-    res = fetch_forecast(
-        model.name,
-        args.cycle,
-        hours,
-        members=members,
-        base_url=args.base_url,
-        min_pressure_hpa=args.min_pressure_hpa,
-        max_back_cycles=args.max_back_cycles,
-        retries=args.retries,
-        timeout_s=args.timeout,
-        progress=not args.no_progress and sys.stderr.isatty(),
-        bbox=box,
-    )
+    with progress_bar(show_progress(args), f"{model.name} fetch", "bytes", lazy=True) as bar:
+        res = fetch_forecast(
+            model.name,
+            args.cycle,
+            hours,
+            members=members,
+            base_url=args.base_url,
+            min_pressure_hpa=args.min_pressure_hpa,
+            max_back_cycles=args.max_back_cycles,
+            retries=args.retries,
+            timeout_s=args.timeout,
+            progress=bar,
+            bbox=box,
+        )
     if box is not None:
         from habjax.winds.forecast import load_fetched
 
@@ -266,24 +249,6 @@ def _list(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str]) -> int:
-    """Run ``habjax winds ARGS``; exit status 0, 2 (bad input, not published), 1."""
-    parser = build_parser()
-    try:
-        args = parser.parse_args(list(argv))
-    except SystemExit as exc:
-        return int(exc.code or 0) if not isinstance(exc.code, str) else EXIT_USAGE
-    if getattr(args, "cache_dir", None):
-        os.environ["HABJAX_CACHE_DIR"] = args.cache_dir
-    prog = f"habjax winds {args.action}"
-    try:
-        run = {"fetch": _fetch, "list": _list, "cache": _cache}[args.action]
-        return run(args)
-    except ValueError as exc:  # FetchError, CycleNotPublished, WindDataError, bad flags
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except OSError as exc:
-        print(f"{prog}: error: {exc}", file=sys.stderr)
-        return EXIT_USAGE
-    except KeyboardInterrupt:
-        print(f"{prog}: interrupted (run again to resume)", file=sys.stderr)
-        return 130
+    """Run ``habjax winds ARGS``; exit status 0, 2 (bad input, not published), 130."""
+    actions = {"fetch": _fetch, "list": _list, "cache": _cache}
+    return run("habjax winds", build_parser(), argv, actions)

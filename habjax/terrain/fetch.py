@@ -16,7 +16,8 @@ centres on the 3" nodes from the north edge down and the west edge across (the
 bucket's readme: the original tiles' shared south row and east column removed).
 Ocean has no tile: the readme says to take height 0 there.
 
-Every tile is
+Every tile is downloaded by :func:`habjax.io.download.download` (the loop ``habjax winds
+fetch`` uses too), with this source's own checks:
 
 * **resumable**: bytes go to ``<name>.tif.part`` beside a ``.part.json`` recording the
   URL, size and ETag; an interrupted transfer continues with an HTTP ``Range`` request
@@ -43,14 +44,13 @@ import json
 import math
 import os
 import re
-import urllib.error
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
-from habjax.winds.fetch import FetchError
+from habjax.io.download import DownloadError, Progress, byte_counter, download, get_text, head
 
 __all__ = [
     "DEFAULT_BASE_URL",
@@ -79,7 +79,7 @@ _BANDS = ((50, 1200), (60, 800), (70, 600), (80, 400), (85, 240), (90, 120))
 _NAME_RE = re.compile(r"^Copernicus_DSM_COG_30_([NS])(\d{2})_00_([EW])(\d{3})_00_DEM$")
 
 
-class TerrainFetchError(FetchError):
+class TerrainFetchError(DownloadError):
     """A tile that cannot be fetched or verified; the message names the URL and why."""
 
 
@@ -200,24 +200,6 @@ def _record(root: Path, records: dict[str, dict[str, Any]]) -> None:
 # --- one tile ----------------------------------------------------------------------------
 
 
-def _head(url: str, timeout_s: float) -> tuple[int, str | None] | None:
-    """``(size, etag)`` of ``url``; None when the server has no such file (404/403)."""
-    from habjax.winds.fetch import _open
-
-    try:
-        with _open(url, timeout_s, method="HEAD") as resp:
-            size, etag = resp.headers.get("Content-Length"), resp.headers.get("ETag")
-    except urllib.error.HTTPError as exc:
-        if exc.code in (403, 404):
-            return None
-        raise TerrainFetchError(f"{url}: HTTP {exc.code} {exc.reason}") from None
-    except (urllib.error.URLError, OSError) as exc:
-        raise TerrainFetchError(f"{url}: {getattr(exc, 'reason', exc)}") from None
-    if size is None or not size.isdigit():
-        raise TerrainFetchError(f"{url}: the server gave no Content-Length")
-    return int(size), (etag.strip().strip('"') if etag else None)
-
-
 def _md5(path: Path) -> str:
     h = hashlib.md5(usedforsecurity=False)
     with open(path, "rb") as fh:
@@ -270,49 +252,26 @@ def _fetch_tile(
     name: str,
     url: str,
     dest: Path,
-    head: tuple[int, str | None],
+    remote: tuple[int, str | None],
     timeout_s: float,
     retries: int,
     advance: Callable[[int], None],
 ) -> tuple[int, dict[str, Any]]:
-    """Download, verify and place one tile of ``head = (size, etag)``; returns the
-    bytes read and its index record."""
-    from habjax.winds.fetch import CycleNotPublished, _download, _Interrupted
-
-    size, etag = head
-    part = dest.with_name(dest.name + ".part")
-    plan_path = dest.with_name(dest.name + ".part.json")
-    plan = {"url": url, "size": size, "etag": etag}
-    try:
-        old = json.loads(plan_path.read_text())
-    except (OSError, ValueError):
-        old = None
-    if old != plan or not part.exists() or part.stat().st_size > size:
-        part.unlink(missing_ok=True)
-        plan_path.write_text(json.dumps(plan))
-    else:
-        advance(part.stat().st_size)  # resumed: count what is already there
-    got = 0
-    for attempt in range(retries + 1):
-        try:
-            got += _download(url, [[0, size - 1]], part, timeout_s, advance)
-            break
-        except CycleNotPublished:
-            raise TerrainFetchError(f"{url}: gone from the server during the fetch") from None
-        except _Interrupted as exc:
-            if attempt == retries:
-                raise TerrainFetchError(
-                    f"{url}: download interrupted ({exc}); {part.stat().st_size} of {size} "
-                    f"bytes kept in {part}, run again to resume"
-                ) from None
-    try:
-        md5 = verify_tile(part, name, size, etag)
-    except TerrainFetchError as exc:
-        part.unlink(missing_ok=True)
-        plan_path.unlink(missing_ok=True)
-        raise TerrainFetchError(f"{url}: rejected, {exc}") from None
-    os.replace(part, dest)
-    plan_path.unlink(missing_ok=True)
+    """Download (:func:`habjax.io.download.download`: resumed, renamed into place) and
+    verify (:func:`verify_tile`) one tile of ``remote = (size, etag)``; returns the bytes
+    read and its index record."""
+    size, etag = remote
+    got, md5 = download(
+        url,
+        dest,
+        [[0, size - 1]],
+        lambda part: verify_tile(part, name, size, etag),
+        identity={"size": size, "etag": etag},
+        timeout_s=timeout_s,
+        retries=retries,
+        advance=advance,
+        error=TerrainFetchError,
+    )
     lat, lon = tile_corner(name)
     return got, {
         "status": "tile",
@@ -329,10 +288,9 @@ def _fetch_tile(
 def _tile_list(base: str, root: Path, timeout_s: float) -> set[str]:
     """The names in the source's ``tileList.txt`` (kept beside the index)."""
     from habjax.io.files import atomic_write
-    from habjax.winds.fetch import _get_text
 
     url = f"{base}/{TILE_LIST}"
-    text = _get_text(url, timeout_s)
+    text = get_text(url, timeout_s, error=TerrainFetchError)
     if text is None:
         raise TerrainFetchError(f"{url}: not found (is the base URL a GLO-90 mirror?)")
     names = {ln.strip().removesuffix(".tif") for ln in text.splitlines() if ln.strip()}
@@ -351,13 +309,14 @@ def fetch_tiles(
     retries: int = 3,
     timeout_s: float = 60.0,
     max_tiles: int = DEFAULT_MAX_TILES,
-    progress: bool = False,
+    progress: Progress | None = None,
 ) -> TileFetch:
     """Fetch every GLO-90 tile meeting ``bbox = (south, west, north, east)`` [deg] into
     the cache (``root``, default :func:`terrain_cache_dir`). Tiles already in the index
     are not fetched again; tiles the source lists as absent are recorded as ``sea``.
     Raises :class:`TerrainFetchError` for network and verification failures (after
-    ``retries`` resumed attempts), ValueError for a bad box."""
+    ``retries`` resumed attempts), ValueError for a bad box. ``progress(done, total)``
+    [bytes] is called as the tiles' bytes arrive."""
     corners = tiles_in_bbox(bbox)
     if len(corners) > max_tiles:
         raise ValueError(
@@ -398,22 +357,19 @@ def fetch_tiles(
     todo = [n for n in todo if n in listed]
     heads = {}
     for n in todo:
-        head = _head(tile_url(src, n), timeout_s)
-        if head is None:
+        info = head(tile_url(src, n), timeout_s, error=TerrainFetchError, missing_ok=True)
+        if info is None:
             raise TerrainFetchError(
                 f"{tile_url(src, n)}: listed in {TILE_LIST} but not on the server"
             )
-        heads[n] = head
-    from habjax.winds.fetch import _progress
-
-    total = sum(size for size, _ in heads.values())
-    with _progress(progress, f"GLO-90 {len(todo)} tiles", total) as advance:
-        for n in todo:
-            got, rec = _fetch_tile(
-                n, tile_url(src, n), root / f"{n}.tif", heads[n], timeout_s, retries, advance
-            )
-            _record(root, {n: rec})
-            result.tiles[n] = "tile"
-            result.downloaded.append(n)
-            result.bytes_downloaded += got
+        heads[n] = info
+    advance = byte_counter(progress, sum(size for size, _ in heads.values()))
+    for n in todo:
+        got, rec = _fetch_tile(
+            n, tile_url(src, n), root / f"{n}.tif", heads[n], timeout_s, retries, advance
+        )
+        _record(root, {n: rec})
+        result.tiles[n] = "tile"
+        result.downloaded.append(n)
+        result.bytes_downloaded += got
     return result

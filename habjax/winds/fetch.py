@@ -4,7 +4,8 @@ For each forecast file (one model, cycle, forecast hour and member) the provider
 index (:mod:`habjax.winds.sources`) says where each GRIB message starts; only the
 messages of gh, t, u, v on pressure levels and the surface height are requested, with
 HTTP ``Range`` headers (adjacent messages merged into one request), and written one
-after another into a GRIB2 file of their own. Each file is
+after another into a GRIB2 file of their own by :func:`habjax.io.download.download`
+(the download loop ``habjax terrain fetch`` uses too). Each file is
 
 * **resumable**: bytes go into ``<file>.part`` beside a ``<file>.part.json`` that
   records the plan (URL, ranges, remote size); an interrupted download (a dropped
@@ -27,17 +28,15 @@ the public source of :data:`habjax.winds.sources.MODELS`.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import urllib.error
-import urllib.request
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from datetime import UTC, datetime, timedelta
 from pathlib import Path
 from typing import Any
 
+from habjax.io.download import DownloadError, Progress, byte_counter, download, get_text, head
 from habjax.winds.sources import MODELS, IndexEntry, Model, parse_index, select_messages
 
 __all__ = [
@@ -53,11 +52,9 @@ __all__ = [
 ]
 
 _FORMAT = 1
-_CHUNK = 1 << 20
-_USER_AGENT = "habjax-winds-fetch (+https://github.com/; byte-range subsetting)"
 
 
-class FetchError(ValueError):
+class FetchError(DownloadError):
     """A forecast that cannot be fetched; the message names the URL and the reason."""
 
 
@@ -175,44 +172,11 @@ def cached_files(
     return out
 
 
-# --- HTTP -------------------------------------------------------------------------------
-
-
-def _open(url: str, timeout_s: float, headers: dict[str, str] | None = None, method: str = "GET"):
-    req = urllib.request.Request(
-        url, headers={"User-Agent": _USER_AGENT, **(headers or {})}, method=method
-    )
-    return urllib.request.urlopen(req, timeout=timeout_s)  # noqa: S310 (http/https only)
+# --- byte ranges (the download itself: habjax.io.download) -------------------------------
 
 
 def _get_text(url: str, timeout_s: float) -> str | None:
-    """The body of ``url``, or None on 404/403 (S3 answers 403 for a missing key)."""
-    try:
-        with _open(url, timeout_s) as resp:
-            return resp.read().decode("utf-8", errors="replace")
-    except urllib.error.HTTPError as exc:
-        if exc.code in (403, 404):
-            return None
-        raise FetchError(f"{url}: HTTP {exc.code} {exc.reason}") from None
-    except (urllib.error.URLError, OSError) as exc:
-        raise FetchError(f"{url}: {getattr(exc, 'reason', exc)}") from None
-
-
-def _remote_size(url: str, timeout_s: float) -> int:
-    try:
-        with _open(url, timeout_s, method="HEAD") as resp:
-            size = resp.headers.get("Content-Length")
-    except urllib.error.HTTPError as exc:
-        raise FetchError(f"{url}: HTTP {exc.code} {exc.reason}") from None
-    except (urllib.error.URLError, OSError) as exc:
-        raise FetchError(f"{url}: {getattr(exc, 'reason', exc)}") from None
-    if size is None or not size.isdigit():
-        raise FetchError(f"{url}: the server gave no Content-Length")
-    return int(size)
-
-
-class _Interrupted(Exception):
-    """A response that ended before its bytes did (resumable)."""
+    return get_text(url, timeout_s, error=FetchError)
 
 
 def _plan(messages: list[IndexEntry], size: int | None) -> list[list[int]]:
@@ -231,56 +195,6 @@ def _plan(messages: list[IndexEntry], size: int | None) -> list[list[int]]:
         else:
             ranges.append([m.offset, end])
     return ranges
-
-
-def _download(
-    url: str,
-    ranges: list[list[int]],
-    part: Path,
-    timeout_s: float,
-    advance: Callable[[int], None],
-) -> int:
-    """Append the bytes of ``ranges`` still missing from ``part``; returns bytes read."""
-    have = part.stat().st_size if part.exists() else 0
-    got = 0
-    with open(part, "ab") as out:
-        skip = have
-        for start, end in ranges:
-            n = end - start + 1
-            if skip >= n:
-                skip -= n
-                continue
-            first, skip = start + skip, 0
-            try:
-                resp = _open(url, timeout_s, {"Range": f"bytes={first}-{end}"})
-            except urllib.error.HTTPError as exc:
-                if exc.code in (403, 404):
-                    raise CycleNotPublished(f"{url}: HTTP {exc.code} (file withdrawn?)") from None
-                raise FetchError(f"{url}: HTTP {exc.code} {exc.reason}") from None
-            except (urllib.error.URLError, OSError) as exc:
-                raise _Interrupted(str(getattr(exc, "reason", exc))) from None
-            with resp:
-                if resp.status != 206:
-                    raise FetchError(
-                        f"{url}: the server ignored the byte range (HTTP {resp.status}); "
-                        "it must support HTTP Range requests"
-                    )
-                want = end - first + 1
-                while want > 0:
-                    try:
-                        chunk = resp.read1(min(_CHUNK, want))
-                    except (OSError, ValueError) as exc:  # IncompleteRead, reset
-                        out.flush()
-                        raise _Interrupted(str(exc)) from None
-                    if not chunk:
-                        out.flush()
-                        raise _Interrupted(f"connection closed with {want} bytes to go")
-                    out.write(chunk)
-                    want -= len(chunk)
-                    got += len(chunk)
-                    advance(len(chunk))
-                out.flush()
-    return got
 
 
 def _verify(path: Path, messages: list[IndexEntry], expected_size: int) -> None:
@@ -324,7 +238,6 @@ def _verify(path: Path, messages: list[IndexEntry], expected_size: int) -> None:
 
 
 def _fetch_file(
-    model: Model,
     url: str,
     messages: list[IndexEntry],
     dest: Path,
@@ -333,40 +246,25 @@ def _fetch_file(
     advance: Callable[[int], None],
 ) -> int:
     """Download, verify and atomically place one subset file; returns bytes read."""
-    size = _remote_size(url, timeout_s) if any(m.length is None for m in messages) else None
+    size = None
+    if any(m.length is None for m in messages):  # an open-ended last message
+        info = head(url, timeout_s, error=FetchError)
+        assert info is not None  # (missing_ok is off: a missing file raised)
+        size = info[0]
     ranges = _plan(messages, size)
     expected = sum(e - s + 1 for s, e in ranges)
-    part = dest.with_name(dest.name + ".part")
-    plan_path = dest.with_name(dest.name + ".part.json")
-    plan = {"url": url, "ranges": ranges, "size": size}
-    try:
-        old = json.loads(plan_path.read_text())
-    except (OSError, ValueError):
-        old = None
-    if old != plan or not part.exists() or part.stat().st_size > expected:
-        part.unlink(missing_ok=True)
-        plan_path.write_text(json.dumps(plan))
-    else:
-        advance(part.stat().st_size)  # resumed: count what is already there
-    got = 0
-    for attempt in range(retries + 1):
-        try:
-            got += _download(url, ranges, part, timeout_s, advance)
-            break
-        except _Interrupted as exc:
-            if attempt == retries:
-                raise FetchError(
-                    f"{url}: download interrupted ({exc}); {part.stat().st_size} of "
-                    f"{expected} bytes kept in {part}, run again to resume"
-                ) from None
-    try:
-        _verify(part, messages, expected)
-    except FetchError as exc:
-        part.unlink(missing_ok=True)
-        plan_path.unlink(missing_ok=True)
-        raise FetchError(f"{url}: rejected, {exc}") from None
-    os.replace(part, dest)
-    plan_path.unlink(missing_ok=True)
+    got, _ = download(
+        url,
+        dest,
+        ranges,
+        lambda part: _verify(part, messages, expected),
+        identity={"size": size},
+        timeout_s=timeout_s,
+        retries=retries,
+        advance=advance,
+        error=FetchError,
+        gone=CycleNotPublished,
+    )
     return got
 
 
@@ -404,7 +302,7 @@ def fetch_forecast(
     max_back_cycles: int = 8,
     retries: int = 3,
     timeout_s: float = 60.0,
-    progress: bool = False,
+    progress: Progress | None = None,
     bbox: Sequence[float] | None = None,
 ) -> FetchResult:
     """Fetch the predictor's fields of ``model`` for ``cycle`` and forecast ``hours``.
@@ -419,7 +317,9 @@ def fetch_forecast(
     members (0 the control, 1-30 perturbed; default all 31). Files already in the cache
     are not fetched again. Raises :class:`CycleNotPublished` when the cycle (or, for
     ``latest``, every candidate) has no index yet, :class:`FetchError` for network and
-    verification failures (after ``retries`` resumed attempts).
+    verification failures (after ``retries`` resumed attempts). ``progress(done, total)``
+    [bytes] is called as the bytes arrive (``total`` counts the open-ended last messages
+    of an index as 0, so it is a lower bound there).
     """
     if isinstance(model, str) and model not in MODELS:
         raise ValueError(f"model: unknown {model!r}; allowed: {', '.join(MODELS)}")
@@ -505,16 +405,16 @@ def fetch_forecast(
     total = sum(
         sum((x.length or 0) for x in msgs) for *_, msgs in todo
     )  # open-ended last messages make it a lower bound
-    with _progress(progress, f"{m.name} {cycle_t:%Y-%m-%d %H}Z", total) as advance:
-        for h, member, url, dest, messages in todo:
-            got = _fetch_file(m, url, messages, dest, timeout_s, retries, advance)
-            result.downloaded.append(dest)
-            result.bytes_downloaded += got
-            if bx is not None:
-                continue  # cropped below; the global file is not kept
-            entry = _entry(m, cycle_t, h, member, url, dest)
-            entry["messages"] = len({x.offset for x in messages})
-            _record(root, str(dest.relative_to(root)), entry)
+    advance = byte_counter(progress, total)
+    for h, member, url, dest, messages in todo:
+        got = _fetch_file(url, messages, dest, timeout_s, retries, advance)
+        result.downloaded.append(dest)
+        result.bytes_downloaded += got
+        if bx is not None:
+            continue  # cropped below; the global file is not kept
+        entry = _entry(m, cycle_t, h, member, url, dest)
+        entry["messages"] = len({x.offset for x in messages})
+        _record(root, str(dest.relative_to(root)), entry)
     for h, member, url, grib, final, keep_grib in crops:
         from habjax.winds.crop import crop_grib_to_box
 
@@ -576,30 +476,3 @@ def _entry(
         "size": dest.stat().st_size,
         "fetched": f"{datetime.now(UTC):%Y-%m-%dT%H:%M:%S}Z",
     }
-
-
-@contextlib.contextmanager
-def _progress(enabled: bool, description: str, total: int) -> Iterator[Callable[[int], None]]:
-    if not enabled:
-        yield lambda n: None
-        return
-    from rich.console import Console
-    from rich.progress import (
-        BarColumn,
-        DownloadColumn,
-        Progress,
-        TimeRemainingColumn,
-        TransferSpeedColumn,
-    )
-
-    with Progress(
-        "[progress.description]{task.description}",
-        BarColumn(),
-        DownloadColumn(),
-        TransferSpeedColumn(),
-        TimeRemainingColumn(),
-        console=Console(stderr=True),
-        transient=False,
-    ) as bar:
-        task = bar.add_task(description, total=total or None)
-        yield lambda n: bar.advance(task, n)

@@ -155,14 +155,14 @@ def resolve_forecast(
     base_url: str | None = None,
     now: datetime | None = None,
     max_back_cycles: int = 8,
-    progress: bool = False,
+    progress: Callable[[int, int], None] | None = None,
     warn: Callable[[str], None] | None = None,
 ) -> ForecastWinds:
     """Newest cycle of ``name`` (``gfs``, ``gefs``, ``ecmwf``, ...) covering the window.
 
-    ``fetch``: download a missing cycle (else only the cache is used). ``members``:
-    GEFS members (default: all). Raises ValueError naming every cycle tried and why
-    when none can be used.
+    ``fetch``: download a missing cycle (else only the cache is used), reporting
+    ``progress(done, total)`` [bytes]. ``members``: GEFS members (default: all). Raises
+    ValueError naming every cycle tried and why when none can be used.
     """
     model = forecast_model(name)
     if model is None:
