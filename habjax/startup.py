@@ -52,10 +52,13 @@ def exit_process(status: int) -> int:
     handlers (temporary directories, logging, jax's own), then ``os._exit``.
 
     Returns ``status`` instead (the caller then exits normally) while another
-    non-daemon thread is alive, whose end the interpreter would wait for.
+    non-daemon thread is alive, whose end the interpreter would wait for, and under a
+    profiler or tracer (``python -m cProfile``, a debugger), which write at the end.
     """
     main = threading.main_thread()
     if any(t is not main and not t.daemon and t.is_alive() for t in threading.enumerate()):
+        return status
+    if sys.getprofile() is not None or sys.gettrace() is not None:
         return status
     atexit._run_exitfuncs()
     for stream in (sys.stdout, sys.stderr):
