@@ -1,8 +1,11 @@
 """Startup: whole-process times of ``habjax predict``, cold and with warm caches.
 
-Run from the repository root: ``python benchmarks/bench_startup.py [--repeats N]
-[--members M] [--skip-members]``. Every number is the wall time of a fresh Python
-process (``subprocess``), repeated N times, reported as min and median:
+Run from the repository root: ``python benchmarks/bench_startup.py [--quick] [--repeats N]
+[--members M] [--skip-members] [--no-bytecode-cache]``. Every number is the wall time of
+a fresh Python process (``subprocess``), repeated N times, reported as min and median.
+``--quick`` (about a minute on an idle 2-core machine): the goal rows only (the imports,
+the warm and one cold ``habjax predict``, deterministic and with members), 3 repeats of
+the warm runs, no caches-off runs, no wind-load or compile children.
 
 * ``python``: the bare interpreter (``python -c pass``), the floor under everything;
 * ``import_cli``: ``import habjax.cli`` (what ``habjax --help`` / ``habjax winds`` pay);
@@ -18,8 +21,13 @@ process (``subprocess``), repeated N times, reported as min and median:
   same directory after one priming run.
 
 Each child gets its own ``HABJAX_CACHE_DIR`` (a temporary directory), so the user's
-cache is untouched. The machine's load average is recorded at start and end: these
-2-core machines are shared, and times scale with the load.
+cache is untouched. Python's bytecode cache is on for the children (as for an installed
+package: ``PYTHONDONTWRITEBYTECODE`` dropped, ``PYTHONPYCACHEPREFIX`` a temporary
+directory, so nothing is written into the checkout); ``--no-bytecode-cache`` keeps the
+environment's setting (this project's shells set ``PYTHONDONTWRITEBYTECODE=1``, which
+recompiles habjax's 24k lines in every process: 0.1-0.2 s). The machine's load average
+is recorded at start and end: these 2-core machines are shared, and times scale with
+the load.
 Writes ``benchmarks/results/bench_startup.json``.
 """
 
@@ -83,11 +91,18 @@ print(json.dumps(out))
 """
 
 
+#: ``PYTHONPYCACHEPREFIX`` of the children (set in main), None: the environment's.
+_PYCACHE: Path | None = None
+
+
 def _env(cache: Path) -> dict[str, str]:
     env = {**os.environ, "HABJAX_CACHE_DIR": str(cache), "PYTHONPATH": str(REPO)}
     env.pop("HABJAX_NO_COMPILE_CACHE", None)
     env.pop("HABJAX_NO_WIND_CACHE", None)
     env.setdefault("JAX_PLATFORMS", "cpu")
+    if _PYCACHE is not None:
+        env.pop("PYTHONDONTWRITEBYTECODE", None)
+        env["PYTHONPYCACHEPREFIX"] = str(_PYCACHE)
     return env
 
 
@@ -114,10 +129,10 @@ def _fresh() -> Path:
     return Path(tempfile.mkdtemp(prefix="habjax-bench-cache-"))
 
 
-def _whole(args_extra: list[str], repeats: int) -> dict[str, Any]:
+def _whole(args_extra: list[str], repeats: int, quick: bool = False) -> dict[str, Any]:
     cmd = [sys.executable, "-m", "habjax.cli", "predict", *LAUNCH, *args_extra]
     cold = []
-    for _ in range(repeats):
+    for _ in range(1 if quick else repeats):
         d = _fresh()
         try:
             cold.append(_run(cmd, _env(d))[0])
@@ -129,11 +144,14 @@ def _whole(args_extra: list[str], repeats: int) -> dict[str, Any]:
         warm = [_run(cmd, _env(d))[0] for _ in range(repeats)]
         no_cache = [
             _run([*cmd, "--no-wind-cache", "--no-compile-cache"], _env(d))[0]
-            for _ in range(max(1, repeats // 2))
+            for _ in range(0 if quick else max(1, repeats // 2))
         ]
     finally:
         shutil.rmtree(d, ignore_errors=True)
-    return {"cold": _stats(cold), "warm": _stats(warm), "caches_off": _stats(no_cache)}
+    out = {"cold": _stats(cold), "warm": _stats(warm)}
+    if no_cache:
+        out["caches_off"] = _stats(no_cache)
+    return out
 
 
 def _child_json(code: str, args: list[str], cache: Path) -> tuple[float, dict]:
@@ -146,6 +164,8 @@ def main() -> None:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--members", type=int, default=100_000)
     ap.add_argument("--skip-members", action="store_true", help="no ensemble run")
+    ap.add_argument("--quick", action="store_true", help="the goal rows only (module doc)")
+    ap.add_argument("--no-bytecode-cache", action="store_true", help="keep PYTHONDONTWRITEBYTECODE")
     args = ap.parse_args()
     if not GFS.exists():
         sys.exit(f"bench_startup: {GFS} not found (../shared/data beside the repository)")
@@ -153,6 +173,10 @@ def main() -> None:
     load0 = os.getloadavg()
     res: dict[str, Any] = {}
     tmp = _fresh()
+    global _PYCACHE
+    if not args.no_bytecode_cache:
+        _PYCACHE = tmp / "pycache"
+        _run([sys.executable, "-c", "import habjax.cli, habjax.prediction"], _env(tmp))
     env = _env(tmp)
     res["python"] = _stats([_run([sys.executable, "-c", "pass"], env)[0] for _ in range(n)])
     res["import_cli"] = _stats(
@@ -167,6 +191,51 @@ def main() -> None:
         f"{res['import_predict']['min_s']:.2f} s (min of {n})"
     )
 
+    if not args.quick:
+        _children(res, n)
+    res["predict_det"] = _whole([], n, args.quick)
+    r = res["predict_det"]
+    print(
+        f"habjax predict (deterministic): cold {r['cold']['min_s']:.2f} s, "
+        f"warm {r['warm']['min_s']:.2f} s (median {r['warm']['median_s']:.2f})"
+    )
+    if not args.skip_members:
+        res["predict_members"] = _whole(["--members", str(args.members)], n, args.quick)
+        r = res["predict_members"]
+        print(
+            f"habjax predict --members {args.members}: cold {r['cold']['min_s']:.2f} s, "
+            f"warm {r['warm']['min_s']:.2f} s (median {r['warm']['median_s']:.2f})"
+        )
+    shutil.rmtree(tmp, ignore_errors=True)
+    out = {
+        "benchmark": "bench_startup",
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "commit": subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
+        ).stdout.strip(),
+        "machine": {
+            "cpus": os.cpu_count(),
+            "platform": platform.platform(),
+            "python": platform.python_version(),
+            "loadavg_start": load0,
+            "loadavg_end": os.getloadavg(),
+        },
+        "repeats": n,
+        "quick": args.quick,
+        "bytecode_cache": not args.no_bytecode_cache,
+        "members": None if args.skip_members else args.members,
+        "winds": "../shared/data/winds/gfs-2026050118z",
+        "results": res,
+    }
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(json.dumps(out, indent=1) + "\n")
+    print(
+        f"wrote {RESULTS} (load average {load0[0]:.1f} at start, {os.getloadavg()[0]:.1f} at end)"
+    )
+
+
+def _children(res: dict[str, Any], n: int) -> None:
+    """The wind-load and compile rows (child processes timing themselves)."""
     cold_load, warm_load = [], []
     for _ in range(n):
         d = _fresh()
@@ -198,42 +267,6 @@ def main() -> None:
         f"compile (deterministic): {min(comp_off):.2f} s without the persistent cache, "
         f"{min(comp_warm):.2f} s with it warm"
     )
-
-    res["predict_det"] = _whole([], n)
-    r = res["predict_det"]
-    print(
-        f"habjax predict (deterministic): cold {r['cold']['min_s']:.2f} s, "
-        f"warm {r['warm']['min_s']:.2f} s (median {r['warm']['median_s']:.2f})"
-    )
-    if not args.skip_members:
-        res["predict_members"] = _whole(["--members", str(args.members)], n)
-        r = res["predict_members"]
-        print(
-            f"habjax predict --members {args.members}: cold {r['cold']['min_s']:.2f} s, "
-            f"warm {r['warm']['min_s']:.2f} s (median {r['warm']['median_s']:.2f})"
-        )
-    shutil.rmtree(tmp, ignore_errors=True)
-    out = {
-        "benchmark": "bench_startup",
-        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "commit": subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
-        ).stdout.strip(),
-        "machine": {
-            "cpus": os.cpu_count(),
-            "platform": platform.platform(),
-            "python": platform.python_version(),
-            "loadavg_start": load0,
-            "loadavg_end": os.getloadavg(),
-        },
-        "repeats": n,
-        "members": None if args.skip_members else args.members,
-        "winds": "../shared/data/winds/gfs-2026050118z",
-        "results": res,
-    }
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(json.dumps(out, indent=1) + "\n")
-    print(f"wrote {RESULTS}")
 
 
 if __name__ == "__main__":
