@@ -154,6 +154,8 @@ class AotFunction:
 
         dyn, static = eqx.partition((args, kwargs), eqx.is_array)
         leaves, dyn_def = jax.tree_util.tree_flatten(dyn)
+        if any(isinstance(x, jax.core.Tracer) for x in leaves):  # inside jit/grad/vmap
+            return self._plain(*args, **kwargs)
         static_leaves, static_def = jax.tree_util.tree_flatten(static)
         try:
             local = (

@@ -250,3 +250,19 @@ def test_static_parts_outside_habjax_are_never_keyed(tmp_path: Path, monkeypatch
     assert float(kept(lambda x: x * scale, jnp.ones(3)).sum()) == 9.0
     assert kept.stats == {"compiled": 1, "loaded": 0, "stored": 0}
     assert not list(tmp_path.glob("*.bin"))
+
+
+def test_kept_function_composes_with_transformations() -> None:
+    """Under jit / vmap / grad (tracer arguments) the wrapper is plain ``filter_jit``."""
+    import jax
+    import jax.numpy as jnp
+
+    from habjax import aot
+    from habjax.atmosphere import standard_atmosphere
+
+    kept = aot.aot_jit(lambda z: standard_atmosphere(z).density)
+    z = jnp.array([0.0, 5000.0, 11000.0])
+    direct = kept(z)
+    assert jnp.array_equal(jax.vmap(kept)(z), direct)
+    assert jnp.array_equal(jax.jit(kept)(z), direct)
+    assert float(jax.grad(lambda h: kept(h))(1000.0)) < 0.0  # density falls with height
