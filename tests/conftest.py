@@ -19,11 +19,16 @@ import pytest
 jax.config.update("jax_enable_x64", True)
 
 # Tests never write into the user's cache (~/.cache/habjax): one private directory per
-# test session (subprocesses inherit it), removed at exit; no persistent compile cache
-# unless a test asks for one.
-if "HABJAX_CACHE_DIR" not in os.environ:
+# test process (subprocesses inherit it), removed at exit; no persistent compile cache
+# unless a test asks for one. Each pytest-xdist worker makes its own (the controller's,
+# inherited through the environment, is replaced): workers never share cache files.
+_OWNER = "HABJAX_TEST_CACHE_PID"
+if "HABJAX_CACHE_DIR" not in os.environ or os.environ.get(_OWNER, str(os.getpid())) != str(
+    os.getpid()
+):
     _CACHE = tempfile.mkdtemp(prefix="habjax-test-cache-")
     os.environ["HABJAX_CACHE_DIR"] = _CACHE
+    os.environ[_OWNER] = str(os.getpid())
     atexit.register(shutil.rmtree, _CACHE, True)
 os.environ.setdefault("HABJAX_NO_COMPILE_CACHE", "1")
 
@@ -40,6 +45,35 @@ sim = eqx.filter_jit(simulate)
 
 REPO_ROOT = Path(__file__).resolve().parents[1]
 SHARED_DATA = (REPO_ROOT / ".." / "shared" / "data").resolve()
+
+#: Files that take minutes (mostly XLA compiles of the physics engine), slowest first
+#: (pytest --durations, 2026-12-16). pyproject runs pytest-xdist with --dist loadfile:
+#: handing these out first keeps one worker from starting a long file at the end while
+#: the other idles. Any file not listed follows in collection order.
+SLOW_FIRST = (
+    "test_engine.py",
+    "test_learned_predict.py",
+    "test_terrain.py",
+    "test_wind_readers.py",
+    "test_stages.py",
+    "test_server.py",
+    "test_web_page.py",
+    "test_properties.py",
+    "test_fit.py",
+    "test_web_api.py",
+    "test_web_cycles.py",
+    "test_sweep.py",
+    "landing_ellipse_gfs.ipynb",
+    "learned_vehicle.ipynb",
+    "test_drag.py",
+)
+
+
+def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
+    """Run the files of :data:`SLOW_FIRST` first, in that order (a stable sort: tests keep
+    their order within a file, the other files theirs)."""
+    rank = {name: i for i, name in enumerate(SLOW_FIRST)}
+    items.sort(key=lambda item: rank.get(item.path.name, len(rank)))
 
 
 def data_required() -> bool:

@@ -233,43 +233,49 @@ LEAVES = {
 }
 
 
-def _land_fn(b, field):
+#: The leaves checked per profile. Each profile's leaves share one flight and one set of
+#: compiled programs (forward Jacobian, value, reverse gradient): every leaf is still
+#: checked against its own central difference and its own reverse-mode derivative.
+GRAD_LEAVES = {
+    "physics": ("balloon_cd", "gas_moles", "parachute_cda_m2"),
+    "standard": ("descent_rate_sl_m_s", "ascent_rate_m_s"),
+}
+
+
+def _land_fn(b, fields):
     def f(x):
-        p = eqx.tree_at(LEAVES[field], b.params, x)
+        p = b.params
+        for i, name in enumerate(fields):
+            p = eqx.tree_at(LEAVES[name], p, x[i])
         r = simulate(p, b.env, b.cfg)
         return jnp.stack([r.land_lat_deg, r.land_lon_deg])
 
     return f
 
 
-@pytest.mark.parametrize(
-    ("profile", "field"),
-    [
-        ("physics", "balloon_cd"),
-        ("physics", "gas_moles"),
-        ("physics", "parachute_cda_m2"),
-        ("standard", "descent_rate_sl_m_s"),
-        ("standard", "ascent_rate_m_s"),
-    ],
-)
-def test_landing_gradients_match_finite_differences(profile, field):
+@pytest.mark.parametrize("profile", ["physics", "standard"])
+def test_landing_gradients_match_finite_differences(profile):
     wind = SeedProfileWind(surface_speed_m_s=6.0, direction_from_deg=240.0)
     # Ascent 5.1 m/s: the burst falls inside a step, not on a step boundary (a tie
     # where a one-sided derivative is the honest answer and finite differences straddle).
     fl = PHYS if profile == "physics" else Flight(ascent_rate_m_s=5.1)
     b = build(Launch(45.0, 5.0, 0.0, T0), fl, wind, dt_s=10.0 if profile == "physics" else 30.0)
-    f = _land_fn(b, field)
-    x0 = LEAVES[field](b.params)
-    jac = jax.jit(jax.jacfwd(f))(x0)
-    h = 1e-4 * float(x0)
-    fd = (jax.jit(f)(x0 + h) - jax.jit(f)(x0 - h)) / (2 * h)
-    assert np.all(np.isfinite(np.asarray(jac)))
-    np.testing.assert_allclose(np.asarray(jac), np.asarray(fd), rtol=2e-3, atol=1e-9)
-    assert abs(float(jac[1])) > 0  # the landing longitude does depend on it
-    # Reverse mode needs the fixed-length scan (early_exit=False): same value.
+    fields = GRAD_LEAVES[profile]
+    f = _land_fn(b, fields)
+    x0 = jnp.stack([jnp.asarray(LEAVES[name](b.params), jnp.float64) for name in fields])
+    jac = np.asarray(jax.jit(jax.jacfwd(f))(x0))  # (lat, lon) x leaves
+    assert jac.shape == (2, len(fields)) and np.all(np.isfinite(jac))
+    f_jit = jax.jit(f)
+    for i, name in enumerate(fields):
+        h = 1e-4 * float(x0[i])
+        e = jnp.zeros_like(x0).at[i].set(h)
+        fd = np.asarray((f_jit(x0 + e) - f_jit(x0 - e)) / (2 * h))
+        np.testing.assert_allclose(jac[:, i], fd, rtol=2e-3, atol=1e-9, err_msg=name)
+        assert abs(jac[1, i]) > 0, name  # the landing longitude does depend on it
+    # Reverse mode needs the fixed-length scan (early_exit=False): same values.
     b_rev = dataclasses.replace(b, cfg=dataclasses.replace(b.cfg, early_exit=False))
-    gr = jax.jit(jax.grad(lambda x: _land_fn(b_rev, field)(x)[1]))(x0)
-    assert float(gr) == pytest.approx(float(jac[1]), rel=1e-6)
+    gr = np.asarray(jax.jit(jax.grad(lambda x: _land_fn(b_rev, fields)(x)[1]))(x0))
+    np.testing.assert_allclose(gr, jac[1], rtol=1e-6)
 
 
 def test_poles_and_antimeridian_no_nan():

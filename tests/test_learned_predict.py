@@ -311,7 +311,7 @@ def test_server_offers_registered_vehicles_by_name(vehicle_file: Path) -> None:
         "members": "8",
         "vehicle": "rig",
     }
-    with ServerThread(create_app(None, vehicles=reg), timeout_s=120.0) as srv:
+    with ServerThread(create_app(None, vehicles=reg), timeout_s=300.0) as srv:
         with httpx.Client(base_url=srv.url, timeout=120.0) as client:
             assert client.get("/web/api/info").json()["vehicles"] == ["rig"]
             doc = wait(client, client.post("/web/api/predict", json=form))

@@ -32,7 +32,7 @@ FORM = {
 @pytest.fixture(scope="module")
 def web():
     winds = gfs_winds()
-    with ServerThread(create_app(winds), timeout_s=120.0) as srv:
+    with ServerThread(create_app(winds), timeout_s=300.0) as srv:
         with httpx.Client(base_url=srv.url, timeout=120.0) as client:
             yield client, winds
 
