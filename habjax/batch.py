@@ -103,6 +103,7 @@ BATCH_COLUMNS = (
     "flight_time_p50_s",
     "burst_altitude_p50_m",
     "ground_altitude_p50_m",
+    "fraction_outside_terrain",
     "water_probability",
     "vehicle",
     "fingerprint",
@@ -367,6 +368,7 @@ def _row_values(i: int, item: BatchItem, fp: str, ens: Any | None, error: str | 
         "flight_time_p50_s": _fmt(d.flight_time_percentiles_s.get("p50")),
         "burst_altitude_p50_m": _fmt(d.burst_alt_percentiles_m.get("p50")),
         "ground_altitude_p50_m": _fmt(ens.geography.get("ground_altitude_p50_m")),
+        "fraction_outside_terrain": _fmt(ens.geography.get("fraction_outside_terrain")),
         "water_probability": _fmt(ens.geography.get("water_probability")),
     }
     return row

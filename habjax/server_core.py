@@ -15,6 +15,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from habjax.inputs import InputError
 from habjax.io.formats import jsonable
 from habjax.server_engine import BatchEngine, FlightOut, FlightRow
@@ -461,6 +463,10 @@ class ServerState:
             model = "constant" if "ground_altitude" in req else "sea_level"
             ground = float(out.row.ground_alt_m)
         doc["ground"] = {"model": model, "altitude": ground, "reached": reached}
+        if self.terrain is not None and reached:
+            # Off the DEM the landing is on the fallback (forecast orog or 0 m): flagged.
+            lat, lon = np.asarray([out.lat_deg[-1]]), np.asarray([out.lon_deg[-1]])
+            doc["ground"]["outside_terrain"] = not bool(self.terrain.covers(lat, lon)[0])
         return doc
 
     def _unbatched_flight(self, req: dict[str, Any]) -> tuple[Any, Any, float]:
@@ -542,6 +548,9 @@ class ServerState:
             body["metadata"]["vehicle"] = describe(vehicle)
         model = "terrain_at_launch" if self.terrain is not None else "constant"
         body["ground"] = {"model": model, "altitude": ground}
+        off = getattr(pred, "geography", {}).get("fraction_outside_terrain")
+        if off is not None:  # members that landed on the fallback, off the DEM
+            body["ground"]["fraction_outside_terrain"] = off
         return body
 
     def describe(self) -> dict[str, Any]:

@@ -492,6 +492,7 @@ def test_terrain_is_the_ground(winds):
         bad = client.get("/api/v1/", params=q | {"ground_altitude": "10"})
         assert bad.status_code == 400
     assert doc["ground"]["model"] == "terrain" and doc["ground"]["reached"]
+    assert doc["ground"]["outside_terrain"] is False  # landed on the plateau, not a fallback
     end = doc["prediction"][-1]["trajectory"][-1]
     assert end["altitude"] == pytest.approx(600.0, abs=1.0)
     launch = {k: (v if "datetime" in k else float(v)) for k, v in q.items()}

@@ -300,6 +300,7 @@ def test_cli_batch_and_server_terrain_off_the_dem(shared_data, gfs, jb_tif, orog
     (row,) = read_rows(rows_csv)
     assert row["status"] == "ok", row
     assert float(row["water_probability"]) > 0.5
+    assert float(row["fraction_outside_terrain"]) == 1.0  # every member on the fallback
 
     tb_tif = write_geotiff(tmp_path / "salish.tif", topobathy())
     terrain = load_server_terrain(str(tb_tif), gfs, str(grb))
