@@ -198,16 +198,13 @@ def main() -> None:
             problem = fit.FitProblem.create(train, settings, joint=True, n_segments=n_seg)
             res = fit.fit_flights(problem, uncertainty=False, references=False)
             print(f"[loo without {f.name}] {res.wall_s:.0f} s, {res.n_iterations} iterations")
-            model, d_burst = fit.prediction_model(res, payload_mass_kg=f.payload_mass_kg)
+            pv = fit.prediction_values(res, payload_mass_kg=f.payload_mass_kg)
             loo[f.name] = {
                 "fit": res.to_dict(),
                 "new_flight_model": {
                     "cd_model": res.settings.cd_model,
-                    "cd_params": np.asarray(model.cd_params).tolist(),
-                    "fill": float(model.fill),
-                    "cda0_m2": float(model.cda0_m2),
-                    "cda_slope": float(model.cda_slope),
-                    "burst_diameter_m": d_burst,
+                    "cd_params": [float(getattr(pv["law"], k)) for k in type(pv["law"]).fit_bounds],
+                    **{k: pv[k] for k in ("fill", "cda0_m2", "cda_slope", "burst_diameter_m")},
                     "mean_free_lift_kg": float(np.mean(res.values["free_lift_kg"])),
                     "effective_constant_cd": float(
                         np.mean([fit.effective_constant_cd(g) for g in train])

@@ -5,8 +5,9 @@ Run from the repository root: ``python benchmarks/validate_flights.py [--members
 
 For every held-out flight: the joint fit (habjax.fit, default settings, Laplace
 uncertainty) on the *other six* flights is turned into a vehicle (habjax.learned:
-drag-law covariance, hierarchical fill and CdA-per-kg populations, Weibull burst-diameter
-ratio to the catalogue nominal), and the held-out flight is predicted as an ensemble
+drag-law covariance, hierarchical fill and CdA-per-kg populations with Student-t
+predictive laws, a burst-diameter ratio to the catalogue nominal that is Weibull with an
+early-burst part), and the held-out flight is predicted as an ensemble
 from its logged neck lift, payload and balloon mass, launched at its logged launch
 point and time, in its own ascent-derived winds (habjax.winds.flight.flight_derived_wind,
 the flight's barometer for air pressure; the ensemble's correlated wind error on), ground
@@ -34,7 +35,6 @@ tests/test_learned.py checks: edit the script, rerun it) and prints the tables.
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import hashlib
 import json
 import math
@@ -53,11 +53,12 @@ import numpy as np  # noqa: E402
 from matplotlib.path import Path as PolyPath  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from habjax import balloon, drag, fit, learned, parachute  # noqa: E402
+from habjax import balloon, drag, fit, learned, learned_flight, parachute  # noqa: E402
 from habjax.atmosphere import G0_M_S2, standard_atmosphere, sutherland_viscosity  # noqa: E402
 from habjax.dispersion import dispersion  # noqa: E402
 from habjax.ensemble import Uncertainty, sample_member  # noqa: E402
 from habjax.geodesy import to_local_m  # noqa: E402
+from habjax.integrate import simulate  # noqa: E402
 from habjax.prediction import Flight, Launch, build  # noqa: E402
 from habjax.sphere import reynolds_number  # noqa: E402
 from habjax.winds.flight import flight_derived_wind  # noqa: E402
@@ -72,6 +73,7 @@ MAX_FLIGHT_S = 4.0 * 3600.0
 MODELS = ("default", "constant_0.25", "constant_0.30", "vehicle")
 QUANTITIES = ("ascent_rate_m_s", "burst_alt_m", "time_to_burst_s", "descent_time_s")
 FILL_PRIOR = 0.15
+_OUT_KEYS = ("burst_t_s", "burst_alt_m", "land_t_s", "land_lat_deg", "land_lon_deg", "landed")
 EARLY_BURST = ("EOSS-323",)  # burst near 6 m, far below its siblings (PROVENANCE.md)
 
 
@@ -114,21 +116,10 @@ def _built(fl: fit.FlightData, wind: Any, cda_m2: float, d_burst: float, ground_
         parachute_cda_m2=cda_m2,
         parachute_cda_slope=0.0,
         ground_altitude_m=ground_m,
+        balloon_cd_model="fitted",  # a CrisisCd: every model below is one (its leaves)
     )
-    # The fitted model sets Cd and CdA per step (habjax.fit.step_with_model).
-    b = build(
-        launch,
-        flight,
-        wind,
-        dt_s=DT_S,
-        max_flight_time_s=MAX_FLIGHT_S,
-        balloon_cd_model="constant",
-        wind_error=True,
-    )
+    b = build(launch, flight, wind, dt_s=DT_S, max_flight_time_s=MAX_FLIGHT_S, wind_error=True)
     return b.params, b.env, b.cfg
-
-
-_OUT_KEYS = ("burst_t_s", "burst_alt_m", "land_t_s", "land_lat_deg", "land_lon_deg", "landed")
 
 
 def ensemble(
@@ -140,43 +131,47 @@ def ensemble(
     seed: int,
     ground_m: float,
 ) -> dict[str, np.ndarray]:
-    """Members of one model (module docstring), flown by habjax.fit.fly. Every model of
-    a flight runs through one compiled program (the model is data)."""
+    """Members of one model (module docstring), drawn by the ensemble's own
+    ``sample_member`` (with the learned vehicle's prior for ``vehicle``, as ``predict
+    --vehicle`` does) and flown by the engine's ``simulate``. Every model of a flight
+    runs through one compiled program (the model is data: the drag law's leaves)."""
     nominal_d = _nominal_burst_m(fl)
     cda_default = float(
         parachute.descent_rate_to_cda(Flight().descent_rate_m_s, fl.payload_mass_kg)
     )
     params, env, cfg = _built(fl, wind, cda_default, nominal_d, ground_m)
-    unc = Uncertainty()
-    use_vehicle = model == "vehicle"
-    if use_vehicle:
-        # The vehicle's distributions replace the hand-set spreads of these quantities.
-        unc = dataclasses.replace(
-            unc, fill_frac=0.0, burst_diameter_frac=0.0, balloon_cd_frac=0.0, parachute_cda_frac=0.0
-        )
-        cd = drag.BALLOON_CD_FITTED  # unused
-    else:
-        cd = {"default": drag.BALLOON_CD_FITTED}.get(model)
-        if cd is None:
-            c = float(model.split("_")[1])
-            cd = (c, c, 5.4, 0.15)  # a crisis with equal ends is the constant
+    cd = {"default": drag.BALLOON_CD_FITTED}.get(model)
+    if cd is None:  # the CUSF constants; the vehicle's law is drawn from its prior
+        c = float(model.split("_")[1]) if model != "vehicle" else 0.27
+        cd = (c, c, 5.4, 0.15)  # a crisis with equal ends is the constant
     dtype = params.launch_lat_deg.dtype
+    hand = eqx.tree_at(
+        lambda p: p.vehicle.balloon.drag, params, drag.CrisisCd(*jnp.asarray(cd, dtype))
+    )
+    prior = veh.prior(
+        fl.payload_mass_kg,
+        nominal_d,
+        free_lift_fraction=learned.free_lift_fraction(
+            fl.neck_lift_kg, fl.balloon_mass_kg, fl.payload_mass_kg
+        ),
+    )
+    # The vehicle's nominal gas is the logged amount times its median fill
+    # (habjax.learned_flight.perturb_member draws the fill relative to it).
+    fill0 = prior.mean()["fill"]
+    learned_p = eqx.tree_at(
+        lambda p: p.vehicle.balloon.gas_moles, hand, hand.vehicle.balloon.gas_moles * fill0
+    )
+    unc = Uncertainty()
     out = _members(
-        params,
+        hand,
+        learned_p,
         env,
         cfg,
         unc.as_arrays(dtype),
+        learned_flight.vehicle_uncertainty(unc).as_arrays(dtype),
         jax.random.PRNGKey(seed),
-        veh.prior(
-            fl.payload_mass_kg,
-            nominal_d,
-            free_lift_fraction=learned.free_lift_fraction(
-                fl.neck_lift_kg, fl.balloon_mass_kg, fl.payload_mass_kg
-            ),
-        ),
-        jnp.asarray(cd, dtype),
-        jnp.asarray(cda_default, dtype),
-        jnp.asarray(use_vehicle),
+        prior,
+        jnp.asarray(model == "vehicle"),
         jnp.arange(members),
     )
     return jax.device_get(out)
@@ -184,42 +179,23 @@ def ensemble(
 
 @eqx.filter_jit
 def _members(
-    params: Any,
+    hand: Any,
+    learned_p: Any,
     env: Any,
     cfg: Any,
-    unc_arr: dict[str, jax.Array],
+    unc_hand: dict[str, jax.Array],
+    unc_vehicle: dict[str, jax.Array],
     key: jax.Array,
     prior: learned.VehiclePrior,
-    cd: jax.Array,
-    cda_default: jax.Array,
     use_vehicle: jax.Array,
     idx: jax.Array,
 ) -> dict[str, jax.Array]:
     def one(i: jax.Array) -> dict[str, jax.Array]:
-        p = sample_member(params, unc_arr, key, i, 1)
-        d = prior.draw(jax.random.fold_in(jax.random.fold_in(key, i), 7))
-        # Hand-set spreads: the sampled balloon Cd and CdA scale the nominal law.
-        r_cd = p.vehicle.balloon.drag.value / params.vehicle.balloon.drag.value
-        r_cda = p.vehicle.parachute.cda_m2 / params.vehicle.parachute.cda_m2
-        hand = cd * jnp.asarray([1.0, 1.0, 0.0, 0.0]) * r_cd + cd * jnp.asarray([0, 0, 1.0, 1.0])
-        bal = p.vehicle.balloon
-        p = eqx.tree_at(
-            lambda q: (q.vehicle.balloon.gas_moles, q.vehicle.balloon.burst_diameter_m),
-            p,
-            (
-                jnp.where(use_vehicle, bal.gas_moles * d["fill"], bal.gas_moles),
-                jnp.where(use_vehicle, d["burst_diameter_m"], bal.burst_diameter_m),
-            ),
-        )
-        m = fit.VerticalModel(
-            jnp.where(use_vehicle, d["drag"], hand),
-            jnp.ones(()),
-            jnp.where(use_vehicle, d["cda0_m2"], cda_default * r_cda),
-            jnp.where(use_vehicle, d["cda_slope"], 0.0),
-            cd_model="crisis",
-        )
-        r = fit.fly(p, env, cfg, m, save=False)
-        return {k: r[k] for k in _OUT_KEYS}
+        p_hand = sample_member(hand, unc_hand, key, i, 1)
+        p_vehicle = sample_member(learned_p, unc_vehicle, key, i, 1, prior)
+        p = jax.tree.map(lambda a, b: jnp.where(use_vehicle, b, a), p_hand, p_vehicle)
+        r = simulate(p, env, cfg)
+        return {k: getattr(r, k) for k in _OUT_KEYS}
 
     return jax.vmap(one)(idx)
 
@@ -374,7 +350,8 @@ def early_burst_probability(
     fl: fit.FlightData, veh: learned.LearnedVehicle, unc: Uncertainty
 ) -> dict[str, float]:
     """P(burst diameter <= the observed one) for an early burst, from each model's burst
-    law: the vehicle's Weibull (at its fill median for the flight), and the hand-set log-normal
+    law: the vehicle's two-part law (Weibull and early part, habjax.populations.BurstLaw;
+    at its fill median for the flight), and the hand-set log-normal
     ``Uncertainty.burst_diameter_frac`` about the catalogue value (logged fill) of the
     other models. The observed diameter is the gas's at the observed burst altitude
     (logged pressure there, habjax.fit.burst_diameter_at)."""
@@ -388,27 +365,28 @@ def early_burst_probability(
 
     phi = learned.free_lift_fraction(fl.neck_lift_kg, fl.balloon_mass_kg, fl.payload_mass_kg)
     ratio_v = d_obs(veh.fill.center_at(phi)) / nominal
-    k, lam = veh.burst.shape_k, veh.burst.scale_ratio
     ratio_d = d_obs(1.0) / nominal
     p_hand = float(stats.norm.cdf(math.log(ratio_d) / unc.burst_diameter_frac))
     return {
         "observed_ratio_vehicle_fill": ratio_v,
         "observed_ratio_logged_fill": ratio_d,
-        "vehicle": float(-math.expm1(-((ratio_v / lam) ** k))),
+        "vehicle": veh.burst.cdf_ratio(ratio_v),
+        "vehicle_early_fraction": veh.burst.early_fraction,
         **{m: p_hand for m in MODELS if m != "vehicle"},
     }
 
 
 def coverage(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Pooled 50 % / 90 % coverage over flights and quantities (landing included)."""
+    """Pooled 50 % / 90 % coverage over flights and quantities (landing included; NaN
+    for no rows, e.g. ``--only`` an early burst)."""
     out: dict[str, Any] = {}
     for level, p in (("in50", 0.5), ("in90", 0.9)):
         hits = [r[q][level] for r in rows for q in (*QUANTITIES, "landing")]
         n = len(hits)
         out[level] = {
-            "fraction": float(np.mean(hits)),
+            "fraction": float(np.mean(hits)) if n else math.nan,
             "n": n,
-            "binomial_se_at_nominal": math.sqrt(p * (1 - p) / n),
+            "binomial_se_at_nominal": math.sqrt(p * (1 - p) / n) if n else math.nan,
         }
     return out
 
@@ -466,7 +444,14 @@ def main() -> None:
             rec["early_burst_probability"] = early_burst_probability(fl, veh, Uncertainty())
         rec["wall_s"] = time.perf_counter() - t0
         out["flights"][fl.name] = rec
-        print(f"{fl.name}: fit {t_fit:.0f} s, all {rec['wall_s']:.0f} s", flush=True)
+        v = rec["vehicle"]
+        print(
+            f"{fl.name}: fit {t_fit:.0f} s, all {rec['wall_s']:.0f} s; vehicle ascent "
+            f"{100 * v['ascent_rate_m_s']['error_frac']:+.1f} % (PIT "
+            f"{v['ascent_rate_m_s']['pit']:.2f}), burst {v['burst_alt_m']['error'] / 1e3:+.1f}"
+            f" km (PIT {v['burst_alt_m']['pit']:.2f})",
+            flush=True,
+        )
     out["summary"] = {
         m: {
             "coverage": coverage([r[m] for r in out["flights"].values()]),
@@ -477,9 +462,12 @@ def main() -> None:
                 abs(r[m]["ascent_rate_m_s"]["error_frac"]) for r in out["flights"].values()
             ),
             "max_abs_burst_error_km_normal": max(
-                abs(r[m]["burst_alt_m"]["error"]) / 1000.0
-                for r in out["flights"].values()
-                if not r["early_burst"]
+                (
+                    abs(r[m]["burst_alt_m"]["error"]) / 1000.0
+                    for r in out["flights"].values()
+                    if not r["early_burst"]
+                ),
+                default=math.nan,
             ),
             "mean_landing_error_km": float(
                 np.mean([r[m]["landing"]["error_km"] for r in out["flights"].values()])
@@ -549,8 +537,10 @@ def markdown(out: dict[str, Any]) -> str:
             lines.append("")
             lines.append(
                 f"{name} burst early (diameter {p['observed_ratio_vehicle_fill']:.2f} of "
-                f"nominal): P(burst diameter <= observed) = {p['vehicle']:.2g} (vehicle "
-                f"Weibull), {p['default']:.2g} (hand-set 4 % log-normal)"
+                f"nominal): P(burst diameter <= observed) = {p['vehicle']:.2g} (vehicle: "
+                f"Weibull with an early-burst part of probability "
+                f"{p['vehicle_early_fraction']:.2f}), {p['default']:.2g} (hand-set 4 % "
+                "log-normal)"
             )
     diag = out.get("transfer_diagnosis")
     if diag:

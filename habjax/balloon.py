@@ -31,7 +31,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import equinox as eqx
 import jax
@@ -43,6 +43,7 @@ from jax.typing import ArrayLike
 from habjax import drag
 from habjax.atmosphere import G0_M_S2, standard_atmosphere, sutherland_viscosity
 from habjax.catalogue import BALLOON_CATALOGUE, GASES
+from habjax.drag import FitBound
 from habjax.inputs import InputError
 
 __all__ = [
@@ -126,6 +127,12 @@ class Balloon(eqx.Module):
     gas_moles: Array
     gas_molar_mass_kg_mol: Array
     drag: drag.AscentDrag
+    # What habjax.fit fits (drag.FitBound): the gas amount as a fill correction, a factor
+    # of the amount the logged neck lift implies (each flight its own; the fit's prior
+    # narrows this box).
+    fit_bounds: ClassVar[dict[str, FitBound]] = {
+        "gas_moles": FitBound(0.5, 2.0, True, None, "fill", per_flight=True, relative=True)
+    }
 
     def volume(self, temperature_k: Array, pressure_pa: Array) -> Array:
         """Gas volume [m^3] at ambient T [K] and p [Pa] (:func:`gas_volume`)."""

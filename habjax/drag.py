@@ -29,6 +29,10 @@ Re, ``Cd = a (Re / 1e5)^-b``::
         a: Array                      # Cd at Re = 1e5 [-]
         b: Array                      # exponent [-]
         cd_leaves = ("a",)            # what scales the curve (ensemble Cd spread)
+        fit_bounds = {                # what habjax.fit fits: box, log, start, label
+            "a": drag.FitBound(0.02, 3.0, True, 0.3, "a"),
+            "b": drag.FitBound(-1.0, 1.0, False, 0.0, "b"),
+        }
 
         def high_cd(self, reynolds, log10_re):
             return self.a * jnp.exp(-self.b * (log10_re - 5.0) * math.log(10.0))
@@ -39,10 +43,11 @@ Re, ``Cd = a (Re / 1e5)^-b``::
     habjax.simulate(params, b.env, b.cfg)
 
 That is all the engine needs: :func:`habjax.integrate.step` calls ``law.cd_re`` of
-whatever law the vehicle's balloon carries; a fit can differentiate with respect to
-``a`` and ``b``. Its test checks ``high_cd`` against a hand value and that ``cd`` equals
-it above Re 1e4 (``tests/test_vehicle.py::test_a_new_law_is_one_class``). To offer it by
-name on the command line, add it to :func:`drag_law`.
+whatever law the vehicle's balloon carries; :mod:`habjax.fit` fits ``a`` and ``b`` as
+leaves of the vehicle (its filter spec comes from ``fit_bounds``; ``eqx.partition``).
+Its test checks ``high_cd`` against a hand value and that ``cd`` equals it above Re 1e4
+(``tests/test_vehicle.py::test_a_new_law_is_one_class``). To offer it by name on the
+command line, add it to :func:`drag_law`.
 
 Decision on the seed: ASTRA's linear ramp is replaced by a smoothstep in log10(Re) over
 the same interval (same end values, C1; physics note 1).
@@ -56,7 +61,7 @@ import json
 import math
 from collections.abc import Callable
 from importlib import resources
-from typing import Any, ClassVar
+from typing import Any, ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -95,6 +100,7 @@ __all__ = [
     "BALLOON_CD_ASCENT_DEFAULT",
     "BALLOON_CD_ULTRA_LOW",
     "BALLOON_CD_FITTED",
+    "FitBound",
     "CD_MACH_REFERENCE",
     "reynolds_number",
     "mach_number",
@@ -178,14 +184,34 @@ def crisis_cd(
 # --- the laws ----------------------------------------------------------------------------
 
 
+class FitBound(NamedTuple):
+    """How :mod:`habjax.fit` treats one leaf of a model (the ``fit_bounds`` table of each
+    model class, keyed by field name): the box ``[lo, hi]`` of physically possible values
+    (the leaf's unit; with ``relative``, factors of the vehicle's own value), fitted as a
+    logarithm (``log``, positive leaves) or as is, started at ``init`` (None: the
+    vehicle's own value), ``per_flight`` (every flight has its own value even in a joint
+    fit: its fill, its parachute), and ``label``, the name the fit reports it under."""
+
+    lo: float
+    hi: float
+    log: bool
+    init: float | None
+    label: str
+    per_flight: bool = False
+    relative: bool = False
+
+
 class AscentDrag(eqx.Module):
     """An ascending balloon's drag law: ``Cd(Re, Ma)``. Subclass and define ``high_cd``.
 
     ``cd_leaves`` names the leaves that scale the whole curve (the ensemble multiplies
     them by one log-normal factor per member; a law with none has no Cd spread).
+    ``fit_bounds`` (:class:`FitBound` per field) are the leaves :mod:`habjax.fit` fits
+    (their filter spec; none: a law with nothing to fit).
     """
 
     cd_leaves: ClassVar[tuple[str, ...]] = ()
+    fit_bounds: ClassVar[dict[str, FitBound]] = {}
 
     @abc.abstractmethod
     def high_cd(self, reynolds: Array, log10_re: Array) -> Array:
@@ -237,6 +263,9 @@ class ConstantCd(AscentDrag):
 
     value: Array = eqx.field(converter=_leaf, default=BALLOON_CD_ASCENT_DEFAULT)
     cd_leaves: ClassVar[tuple[str, ...]] = ("value",)
+    # A bluff body's Cd; the box keeps the optimiser out of the corner where a
+    # near-zero free lift and Cd let the balloon's inertia imitate speed changes.
+    fit_bounds: ClassVar[dict[str, FitBound]] = {"value": FitBound(0.02, 3.0, True, 0.27, "cd")}
 
     def high_cd(self, reynolds: Array, log10_re: Array) -> Array:
         return _like(self.value, log10_re) * jnp.ones_like(log10_re)
@@ -252,6 +281,13 @@ class CrisisCd(AscentDrag):
     width_decades: Array = eqx.field(converter=_leaf)
     # Scaling both plateaus by f multiplies the whole curve by f (it is log-linear).
     cd_leaves: ClassVar[tuple[str, ...]] = ("cd_subcritical", "cd_supercritical")
+    # Bluff-body Cds, the crisis inside Re 1e4-3e6 (start: a crisis near Re 2.5e5).
+    fit_bounds: ClassVar[dict[str, FitBound]] = {
+        "cd_subcritical": FitBound(0.02, 3.0, True, 0.6, "cd_subcritical"),
+        "cd_supercritical": FitBound(0.02, 3.0, True, 0.2, "cd_supercritical"),
+        "log10_re_critical": FitBound(4.0, 6.5, False, 5.4, "log10_re_critical"),
+        "width_decades": FitBound(0.02, 2.0, True, 0.15, "width_decades"),
+    }
 
     @classmethod
     def fitted(cls) -> CrisisCd:

@@ -13,7 +13,14 @@ each flight's balloon (so it transfers between sizes), follows a Weibull law as 
 ASTRA (Sobester et al. 2014, *J. Aircraft* 51, 1151; ASTRA ships shape k = 14.36): its
 shape and scale are the maximum a posteriori values with a log-normal prior on k centred
 on ASTRA's (sd 0.5 in ln k), so that five or six flights do not claim a sharper law than
-the many bursts ASTRA's value came from, while an early burst in the data widens it.
+the many bursts ASTRA's value came from; beside it an early-burst part (a flawed or
+damaged balloon bursts anywhere below where sound ones do: uniform from half the nominal
+diameter to the Weibull's 1 % quantile) whose probability is the Jeffreys posterior mean
+of the flights' early bursts, fitted jointly by EM (:func:`fit_burst_mixture`), so a
+handful of normal bursts still leaves an early one a probability. A new flight's fill
+and CdA per kilogram are Student-t on the log scale (n - 2 and n - 1 degrees of freedom,
+scale ``tau sqrt(1 + 1/n)``): the predictive law of one more draw when the scatter
+itself is estimated from n flights.
 
 The ensemble draws every member's drag parameters from the multivariate normal of the
 fit (unconstrained: log Cds, log width; the curve's covariance given the per-flight
@@ -27,10 +34,12 @@ File schema (``"schema": "habjax-vehicle/1"``; every number SI, units in the nam
 ``"constant"``), ``names``, ``values``, ``log_scale`` (which are fitted as logs),
 ``covariance`` (of the unconstrained parameters, names order); ``fill``,
 ``cda_per_kg_m2_kg``: ``{"distribution": "lognormal", "median", "log_sd_between",
-"log_sd_within", "n"}``; ``cda_slope``: ``{"distribution": "normal", "mean",
-"sd_between", "sd_within", "n"}``; ``burst``: ``{"distribution": "weibull", "shape_k",
-"scale_ratio", "mean_ratio", "sd_ratio", "prior_shape_k", "n", "scale_m"}`` (``scale_m``:
-the Weibull scale of the absolute diameter, for a balloon without a catalogue value);
+"log_sd_within", "n", "student_t_dof"}`` (the last optional; absent: log-normal);
+``cda_slope``: ``{"distribution": "normal", "mean", "sd_between", "sd_within", "n"}``;
+``burst``: ``{"distribution": "weibull", "shape_k", "scale_ratio", "mean_ratio",
+"sd_ratio", "prior_shape_k", "n", "scale_m", "early_fraction", "early_ratio_low"}``
+(``scale_m``: the Weibull scale of the absolute diameter, for a balloon without a
+catalogue value; the early part optional, absent: 0);
 ``flights``: one object per flight (name, format, masses, gas, balloon, fitted values and
 sigmas, burst altitude); ``fit``: the settings and convergence of the fit.
 """
@@ -52,16 +61,19 @@ import numpy as np
 from jax import Array
 
 from habjax import balloon as bmod
+from habjax import drag as hdrag
 from habjax.populations import (
     ASTRA_SCALE_RATIO,
     ASTRA_WEIBULL_K,
     BurstLaw,
     Population,
     _get,
+    fit_burst_mixture,
     fit_weibull,
     free_lift_fraction,
     hierarchical_normal,
     hierarchical_regression,
+    student_t_scale,
     weibull_mean_sd,
 )
 
@@ -77,6 +89,7 @@ __all__ = [
     "hierarchical_regression",
     "free_lift_fraction",
     "fit_weibull",
+    "fit_burst_mixture",
     "weibull_mean_sd",
     "vehicle_from_fit",
     "read_vehicle",
@@ -84,13 +97,12 @@ __all__ = [
 ]
 
 SCHEMA = "habjax-vehicle/1"
-# The drag parameters of each law, in the order of the file's ascent_drag.names (those of
-# habjax.fit and of habjax.drag.CrisisCd's fields).
-DRAG_NAMES = {
-    "constant": ("cd",),
-    "crisis": ("cd_subcritical", "cd_supercritical", "log10_re_critical", "width_decades"),
-}
-DRAG_LOG = {"constant": (True,), "crisis": (True, True, False, True)}  # fitted as logs
+# The drag parameters of each law, in the order of the file's ascent_drag.names: the
+# fitted leaves of the law's class (habjax.drag.FitBound labels, field order) and which
+# of them are fitted as logs.
+_LAWS: dict[str, type[hdrag.AscentDrag]] = {"constant": hdrag.ConstantCd, "crisis": hdrag.CrisisCd}
+DRAG_NAMES = {k: tuple(b.label for b in c.fit_bounds.values()) for k, c in _LAWS.items()}
+DRAG_LOG = {k: tuple(b.log for b in c.fit_bounds.values()) for k, c in _LAWS.items()}
 
 
 def _version() -> str:
@@ -234,13 +246,18 @@ class LearnedVehicle:
             drag_chol=a(chol),
             drag_log=jnp.asarray(self.drag_log_scale),
             log_fill_mu=a(math.log(self.fill.center_at(free_lift_fraction))),
-            log_fill_sd=a(self.fill.sd_at(free_lift_fraction)),
+            log_fill_sd=a(self.fill.predictive_sd(free_lift_fraction)),
+            log_fill_dof=a(self.fill.dof),
             log_cda_mu=a(math.log(self.cda_per_kg.center * payload_mass_kg)),
-            log_cda_sd=a(self.cda_per_kg.sd_between),
+            log_cda_sd=a(self.cda_per_kg.predictive_sd(None)),
+            log_cda_dof=a(self.cda_per_kg.dof),
             slope_mu=a(self.cda_slope.center),
             slope_sd=a(math.hypot(self.cda_slope.sd_between, self.cda_slope.sd_within)),
             burst_k=a(k),
             burst_scale_m=a(scale),
+            burst_early_frac=a(self.burst.early_fraction),
+            burst_early_lo_m=a(self.burst.early_range(scale)[0]),
+            burst_early_hi_m=a(self.burst.early_range(scale)[1]),
         )
 
 
@@ -249,8 +266,11 @@ class VehiclePrior(eqx.Module):
 
     :meth:`draw` gives one member's values: ``drag`` (constrained drag parameters,
     multivariate normal in the unconstrained space), ``fill`` [-] and ``cda0_m2``
-    [m^2] log-normal, ``cda_slope`` [-] normal, ``burst_diameter_m`` [m] Weibull
-    (inverse CDF of a uniform). ``mean`` gives the nominal (medians, Weibull median).
+    [m^2] log-Student-t (``*_dof`` degrees of freedom; inf: log-normal), ``cda_slope``
+    [-] normal, ``burst_diameter_m`` [m] from the two-part burst law
+    (:class:`~habjax.populations.BurstLaw`: with probability ``burst_early_frac``
+    uniform on ``[burst_early_lo_m, burst_early_hi_m]``, else Weibull by the inverse CDF
+    of a uniform). ``mean`` gives the nominal (medians, the Weibull's median).
     """
 
     drag_mean: Array
@@ -258,12 +278,17 @@ class VehiclePrior(eqx.Module):
     drag_log: Array
     log_fill_mu: Array
     log_fill_sd: Array
+    log_fill_dof: Array
     log_cda_mu: Array
     log_cda_sd: Array
+    log_cda_dof: Array
     slope_mu: Array
     slope_sd: Array
     burst_k: Array
     burst_scale_m: Array
+    burst_early_frac: Array
+    burst_early_lo_m: Array
+    burst_early_hi_m: Array
 
     def _drag(self, u: Array) -> Array:
         return jnp.where(self.drag_log, jnp.exp(u), u)
@@ -273,15 +298,25 @@ class VehiclePrior(eqx.Module):
         dt = self.drag_mean.dtype
         z = jax.random.normal(ks[0], self.drag_mean.shape, dt)
         uni = jax.random.uniform(ks[4], (), dt, minval=1e-12, maxval=1.0 - 1e-12)
+        # Independent streams of the same keys for the t factors and the burst part, so
+        # that a vehicle without them (dof inf, no early part) draws what it drew before.
+        kt = jax.random.split(jax.random.fold_in(key, 1), 3)
+        t_fill = student_t_scale(kt[0], self.log_fill_dof)
+        t_cda = student_t_scale(kt[1], self.log_cda_dof)
+        u2 = jax.random.uniform(kt[2], (2,), dt)
+        early = u2[0] < self.burst_early_frac
+        lo, hi = self.burst_early_lo_m, self.burst_early_hi_m
+        weibull = self.burst_scale_m * jnp.power(-jnp.log1p(-uni), 1.0 / self.burst_k)
         return {
             "drag": self._drag(self.drag_mean + self.drag_chol @ z),
-            "fill": jnp.exp(self.log_fill_mu + self.log_fill_sd * jax.random.normal(ks[1], (), dt)),
+            "fill": jnp.exp(
+                self.log_fill_mu + self.log_fill_sd * t_fill * jax.random.normal(ks[1], (), dt)
+            ),
             "cda0_m2": jnp.exp(
-                self.log_cda_mu + self.log_cda_sd * jax.random.normal(ks[2], (), dt)
+                self.log_cda_mu + self.log_cda_sd * t_cda * jax.random.normal(ks[2], (), dt)
             ),
             "cda_slope": self.slope_mu + self.slope_sd * jax.random.normal(ks[3], (), dt),
-            "burst_diameter_m": self.burst_scale_m
-            * jnp.power(-jnp.log1p(-uni), 1.0 / self.burst_k),
+            "burst_diameter_m": jnp.where(early, lo + (hi - lo) * u2[1], weibull),
         }
 
     def mean(self) -> dict[str, Array]:
@@ -328,15 +363,12 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
     d = np.asarray(v["burst_diameter_m"], float)
     nominal = np.asarray([_nominal_burst(f) for f in flights], float)
     ratio = d / np.where(np.isfinite(nominal), nominal, np.nan)
-    k_w, lam_r = (
-        fit_weibull(ratio[np.isfinite(ratio)])
+    k_w, lam_r, early = (
+        fit_burst_mixture(ratio[np.isfinite(ratio)])
         if np.isfinite(ratio).any()
-        else (
-            ASTRA_WEIBULL_K,
-            ASTRA_SCALE_RATIO,
-        )
+        else (ASTRA_WEIBULL_K, ASTRA_SCALE_RATIO, 0.0)
     )
-    lam_m_at_k = float(np.mean(d**k_w) ** (1.0 / k_w))  # absolute scale at the same shape
+    lam_m_at_k = float(np.median(d) / np.log(2.0) ** (1.0 / k_w))  # absolute, same shape
     rows: list[dict[str, Any]] = []
     for i, f in enumerate(flights):
         rows.append(
@@ -384,7 +416,9 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
             float(s["cda_slope"][0]) if np.isfinite(s["cda_slope"][0]) else 0.0,
             len(flights),
         ),
-        burst=BurstLaw(k_w, lam_r, lam_m_at_k, ASTRA_WEIBULL_K, int(np.isfinite(ratio).sum())),
+        burst=BurstLaw(
+            k_w, lam_r, lam_m_at_k, ASTRA_WEIBULL_K, int(np.isfinite(ratio).sum()), early
+        ),
         flights=json.loads(json.dumps(rows)),
         fit=json.loads(  # JSON types (tuples become lists), so a file round trip is exact
             json.dumps(
@@ -416,21 +450,19 @@ def _conditional_covariances(result: Any, k: int) -> tuple[np.ndarray, np.ndarra
     None when the fit carries no full covariance (a fit without uncertainty).
     """
     cov = np.asarray(getattr(result, "covariance", np.zeros((0, 0))), float)
-    theta = getattr(result, "theta", {})
-    keys = sorted(theta)  # ravel_pytree's order of the fit's flattened theta
-    sizes = [int(np.asarray(theta[key]).size) for key in keys]
-    if "cd" not in keys or "log_fill" not in keys or cov.shape != (sum(sizes),) * 2:
+    labels = [n.split("[")[0] for n in getattr(result, "flat_names", [])]
+    drag_names = set(DRAG_NAMES["crisis"]) | set(DRAG_NAMES["constant"])
+    i_cd = np.array([i for i, lab in enumerate(labels) if lab in drag_names], int)
+    i_fill = np.array([i for i, lab in enumerate(labels) if lab == "fill"], int)
+    if i_cd.size != k or i_fill.size == 0 or cov.shape != (len(labels),) * 2:
         return None
     if not np.all(np.isfinite(cov)):
         return None
-    start = dict(zip(keys, np.cumsum([0, *sizes[:-1]]).tolist(), strict=True))
     try:
         prec = np.linalg.inv(0.5 * (cov + cov.T))
-        i_cd = start["cd"] + np.arange(k)
         drag_cov = np.linalg.inv(prec[np.ix_(i_cd, i_cd)])
     except np.linalg.LinAlgError:
         return None
-    i_fill = start["log_fill"] + np.arange(sizes[keys.index("log_fill")])
     diag = np.diag(prec)[i_fill]
     if not np.all(diag > 0):
         return None

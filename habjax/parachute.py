@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import warnings
-from typing import NamedTuple
+from typing import ClassVar, NamedTuple
 
 import equinox as eqx
 import jax
@@ -35,7 +35,7 @@ from jax.typing import ArrayLike
 
 from habjax.atmosphere import G0_M_S2
 from habjax.catalogue import PARACHUTE_TYPES, ParachuteType
-from habjax.drag import fitted_vehicle
+from habjax.drag import FitBound, fitted_vehicle
 from habjax.inputs import InputError
 from habjax.smooth import safe_divide, smoothstep
 
@@ -247,6 +247,11 @@ class Parachute(eqx.Module):
     cda_m2: Array
     cda_slope: Array
     deploy_s: Array
+    # What habjax.fit fits (drag.FitBound): CdA of any parachute; each flight its own.
+    fit_bounds: ClassVar[dict[str, FitBound]] = {
+        "cda_m2": FitBound(0.05, 100.0, True, None, "cda0_m2", per_flight=True),
+        "cda_slope": FitBound(-3.0, 3.0, False, 0.0, "cda_slope"),
+    }
 
     def cda(self, alt_m: Array, time_since_deploy_s: Array) -> Array:
         """Drag area [m^2] at altitude ``alt_m`` [m], ``time_since_deploy_s`` after burst."""

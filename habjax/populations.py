@@ -8,7 +8,10 @@ quantity that changes from flight to flight.
   free-lift fraction, :func:`free_lift_fraction`);
 * :func:`fit_weibull`: the burst-diameter ratio's Weibull law as in ASTRA (Sobester et
   al. 2014, *J. Aircraft* 51, 1151; shape k = 14.36), maximum a posteriori with a
-  log-normal prior on k centred on ASTRA's;
+  log-normal prior on k centred on ASTRA's; :func:`fit_burst_mixture`: that law with an
+  early-burst part (EM; the early fraction's Jeffreys posterior mean);
+* Student-t predictive laws of a new flight's fill and CdA (:attr:`Population.dof`,
+  :func:`student_t_scale`): the scatter of a few flights is itself uncertain;
 * :class:`Population`, :class:`BurstLaw`: the fitted distributions as stored in
   ``vehicle.json`` (:mod:`habjax.learned`), with their JSON readers.
 """
@@ -29,6 +32,9 @@ __all__ = [
     "BurstLaw",
     "Population",
     "fit_weibull",
+    "fit_burst_mixture",
+    "weibull_quantile",
+    "student_t_scale",
     "free_lift_fraction",
     "hierarchical_normal",
     "hierarchical_regression",
@@ -38,6 +44,10 @@ __all__ = [
 ASTRA_WEIBULL_K = 14.3577  # ASTRA available_balloons_parachutes: shape of every balloon
 ASTRA_SCALE_RATIO = 1.1224  # ASTRA: Weibull lambda / nominal burst diameter (TA1500)
 _PRIOR_LOG_K_SD = 0.5
+# Lower end of the early-burst part of the burst law, as a fraction of the nominal burst
+# diameter: a balloon that bursts at half its nominal diameter has lost ~7/8 of its gas
+# volume capacity; EOSS-323 burst at 0.67.
+EARLY_RATIO_LOW = 0.5
 
 
 def _get(d: Any, key: str, where: str) -> Any:
@@ -84,14 +94,19 @@ def hierarchical_normal(
         v = tau * tau + sa * sa
         return float(0.5 * np.sum(np.log(v) + (xa - mu_of(tau)) ** 2 / v))
 
+    tau = _ml_tau(nll, xa, sa)
+    return mu_of(tau), tau
+
+
+def _ml_tau(nll: Any, xa: np.ndarray, sa: np.ndarray) -> float:
+    """The between-flight scatter tau >= 0 minimising ``nll(log tau)``: a bounded search
+    over six decades below to one above the data's spread; 0 where it runs to the floor."""
     spread = float(np.std(xa)) + float(np.max(sa)) + 1e-12
     res = optimize.minimize_scalar(
         nll, bounds=(math.log(spread * 1e-6), math.log(spread * 10)), method="bounded"
     )
     tau = math.exp(float(res.x))
-    if tau < spread * 1e-5:
-        tau = 0.0
-    return mu_of(tau), tau
+    return 0.0 if tau < spread * 1e-5 else tau
 
 
 def hierarchical_regression(
@@ -128,13 +143,7 @@ def hierarchical_regression(
         r = xa - mu - slope * d
         return float(0.5 * np.sum(-np.log(w) + w * r * r))
 
-    spread = float(np.std(xa)) + float(np.max(sa)) + 1e-12
-    res = optimize.minimize_scalar(
-        nll, bounds=(math.log(spread * 1e-6), math.log(spread * 10)), method="bounded"
-    )
-    tau = math.exp(float(res.x))
-    if tau < spread * 1e-5:
-        tau = 0.0
+    tau = _ml_tau(nll, xa, sa)
     mu, slope, _ = line(tau)
     return mu, slope, tau * math.sqrt(xa.size / (xa.size - 2.0)), center
 
@@ -151,24 +160,27 @@ def fit_weibull(
     x: Sequence[float] | np.ndarray,
     prior_k: float = ASTRA_WEIBULL_K,
     prior_log_sd: float = _PRIOR_LOG_K_SD,
+    weights: Sequence[float] | np.ndarray | None = None,
 ) -> tuple[float, float]:
     """MAP ``(k, lambda)`` of a Weibull law for positive ``x``, log-normal prior on ``k``.
 
-    Log-likelihood ``sum ln(k/l) + (k-1) ln(x/l) - (x/l)^k``; for a given ``k`` the best
-    ``l = (mean x^k)^(1/k)``; ``ln k`` is searched in [ln 1, ln 100] with the prior
-    ``N(ln prior_k, prior_log_sd^2)`` (``prior_log_sd`` inf: plain ML).
+    Log-likelihood ``sum w (ln(k/l) + (k-1) ln(x/l) - (x/l)^k)`` (``weights`` w, default
+    1); for a given ``k`` the best ``l = (sum w x^k / sum w)^(1/k)``; ``ln k`` is searched
+    in [ln 1, ln 100] with the prior ``N(ln prior_k, prior_log_sd^2)`` (``prior_log_sd``
+    inf: plain ML).
     """
     xa = np.asarray(x, float)
     if xa.size == 0 or np.any(~(xa > 0)):
         raise ValueError("x: need positive values")
+    wa = np.ones_like(xa) if weights is None else np.asarray(weights, float)
 
     def lam(k: float) -> float:
-        return float(np.mean(xa**k) ** (1.0 / k))
+        return float((np.sum(wa * xa**k) / np.sum(wa)) ** (1.0 / k))
 
     def neg_post(log_k: float) -> float:
         k = math.exp(log_k)
         lm = lam(k)
-        ll = np.sum(math.log(k / lm) + (k - 1.0) * np.log(xa / lm) - (xa / lm) ** k)
+        ll = np.sum(wa * (math.log(k / lm) + (k - 1.0) * np.log(xa / lm) - (xa / lm) ** k))
         prior = 0.0
         if math.isfinite(prior_log_sd):
             prior = 0.5 * ((log_k - math.log(prior_k)) / prior_log_sd) ** 2
@@ -177,6 +189,57 @@ def fit_weibull(
     res = optimize.minimize_scalar(neg_post, bounds=(0.0, math.log(100.0)), method="bounded")
     k = math.exp(float(res.x))
     return k, lam(k)
+
+
+def student_t_scale(key: Any, dof: Any, shape: tuple[int, ...] = ()) -> Any:
+    """A factor that turns a standard normal draw into a Student-t draw of ``dof`` degrees
+    of freedom (``sqrt(dof / chi2_dof)``, ``chi2 = 2 Gamma(dof / 2)``); 1 for ``dof``
+    inf (the normal). jax; traced."""
+    import jax
+    import jax.numpy as jnp
+
+    finite = jnp.isfinite(dof)
+    a = jnp.where(finite, dof / 2.0, 1.0)
+    g = jax.random.gamma(key, a, shape, dtype=jnp.asarray(dof).dtype)
+    return jnp.where(finite, jnp.sqrt(a / jnp.maximum(g, 1e-300)), 1.0)
+
+
+def weibull_quantile(k: float, lam: float, q: float) -> float:
+    """The ``q`` quantile of a Weibull(k, lambda) law: ``lambda (-ln(1 - q))^(1/k)``."""
+    return float(lam * (-math.log1p(-q)) ** (1.0 / k))
+
+
+def fit_burst_mixture(
+    ratio: Sequence[float] | np.ndarray,
+    early_low: float = EARLY_RATIO_LOW,
+    iterations: int = 50,
+) -> tuple[float, float, float]:
+    """``(k, lambda, early_fraction)`` of the burst-diameter ratio's two-part law: a
+    Weibull(k, lambda) of the normal bursts (:func:`fit_weibull`, ASTRA's prior on k)
+    and, with probability ``early_fraction``, an early burst uniform on ``[early_low,
+    q01]`` (``q01`` the Weibull's 1 % quantile: a flaw or an under-filled balloon bursts
+    anywhere below where sound balloons burst). EM: each flight's responsibility of the
+    normal part weights the Weibull fit; the fraction is the posterior mean under
+    Jeffreys' Beta(1/2, 1/2) prior, ``(n_early + 1/2) / (n + 1)``, so that flights with
+    no early burst still leave it a probability, as a handful of flights must."""
+    xa = np.asarray(ratio, float)
+    if xa.size == 0 or np.any(~(xa > 0)):
+        raise ValueError("ratio: need positive values")
+    w = np.ones_like(xa)
+    k, lam = fit_weibull(xa)
+    frac = 0.5 / (xa.size + 1.0)
+    for _ in range(iterations):
+        k, lam = fit_weibull(xa, weights=np.maximum(w, 1e-9))
+        hi = weibull_quantile(k, lam, 0.01)
+        f_e = np.where((xa >= early_low) & (xa <= hi), 1.0 / max(hi - early_low, 1e-9), 0.0)
+        z = xa / lam
+        f_m = (k / lam) * z ** (k - 1.0) * np.exp(-(z**k))
+        frac = (float(np.sum(1.0 - w)) + 0.5) / (xa.size + 1.0)
+        w_new = (1.0 - frac) * f_m / np.maximum((1.0 - frac) * f_m + frac * f_e, 1e-300)
+        if np.allclose(w_new, w, atol=1e-10):
+            break
+        w = w_new
+    return k, lam, frac
 
 
 def weibull_mean_sd(k: float, lam: float) -> tuple[float, float]:
@@ -205,6 +268,28 @@ class Population:
     covariate_center: float = 0.0
     covariate_range: tuple[float, float] = (0.0, 0.0)
     covariate_sd: float = 0.0  # the covariate's sd over the flights
+    # Degrees of freedom of the predictive law of a new flight (inf: normal). With the
+    # scatter estimated from n flights, a new flight's value is Student-t with n - p
+    # degrees of freedom (p: fitted centre and slope) and scale ``sd sqrt(1 + h)``, h the
+    # leverage ``1/n + (c - c_mean)^2 / sum (c_i - c_mean)^2`` (Gelman et al., Bayesian
+    # Data Analysis, 3rd ed., sections 3.2 and 14.2): heavier tails than the normal, as
+    # few flights warrant, and wider towards the edge of the covariate range.
+    dof: float = math.inf
+
+    def predictive_sd(self, c: float | None) -> float:
+        """The scale of a new flight's value about :meth:`center_at` ``c``:
+        :meth:`sd_at`, times ``sqrt(1 + h)`` (module comment at :attr:`dof`) where the
+        law is a Student-t (``c`` clipped to the covariate range as the centre is)."""
+        sd = self.sd_at(c)
+        if not math.isfinite(self.dof):
+            return sd
+        h = 1.0 / max(self.n, 1)
+        if self.covariate is not None and c is not None and math.isfinite(c):
+            lo, hi = self.covariate_range
+            ss = self.n * self.covariate_sd**2
+            if ss > 0:
+                h += (min(max(c, lo), hi) - self.covariate_center) ** 2 / ss
+        return sd * math.sqrt(1.0 + h)
 
     def sd_at(self, c: float | None) -> float:
         """The scatter about :meth:`center_at` ``c``: ``sd_between``, or, for a flight
@@ -229,7 +314,7 @@ class Population:
         else:
             x, sx = v, s
         sw = float(np.sqrt(np.nanmean(sx * sx))) if np.isfinite(sx).any() else 0.0
-        extra: dict[str, Any] = {}
+        extra: dict[str, Any] = {"dof": max(float(v.size - 1), 1.0)}
         if covariate is None:
             mu, tau = hierarchical_normal(x, sx)
         else:
@@ -237,6 +322,7 @@ class Population:
             ca = np.asarray(c, float)
             mu, slope, tau, c0 = hierarchical_regression(x, sx, ca)
             extra = {
+                "dof": max(float(v.size - 2), 1.0),
                 "covariate": name,
                 "slope": slope,
                 "covariate_center": c0,
@@ -265,9 +351,11 @@ class Population:
         )
 
     def _covariate_json(self) -> dict[str, Any]:
+        t = {"student_t_dof": self.dof} if math.isfinite(self.dof) else {}
         if self.covariate is None:
-            return {}
+            return t
         return {
+            **t,
             "covariate": self.covariate,
             "slope": self.slope,
             "covariate_center": self.covariate_center,
@@ -298,11 +386,13 @@ class Population:
     def from_json(cls, d: dict[str, Any], where: str) -> Population:
         dist = _get(d, "distribution", where)
         extra: dict[str, Any] = {}
+        if "student_t_dof" in d:
+            extra["dof"] = _num(d, "student_t_dof", where, positive=True)
         if d.get("covariate") is not None:
             rng = _get(d, "covariate_range", where)
             if not (isinstance(rng, list) and len(rng) == 2):
                 raise ValueError(f"{where}.covariate_range: must be [low, high]")
-            extra = {
+            extra |= {
                 "covariate": str(d["covariate"]),
                 "slope": _num(d, "slope", where),
                 "covariate_center": _num(d, "covariate_center", where),
@@ -337,18 +427,35 @@ class Population:
 
 @dataclass(frozen=True)
 class BurstLaw:
-    """Weibull burst diameter: ``D = ratio * D_nominal`` with ratio ~ Weibull(k,
-    ``scale_ratio``), or ``D ~ Weibull(k, scale_m)`` for a balloon with no nominal."""
+    """Burst diameter ``D = ratio * D_nominal`` (or ``D`` itself with ``scale_m`` for a
+    balloon with no nominal): with probability ``1 - early_fraction`` a normal burst,
+    ratio ~ Weibull(k, ``scale_ratio``); with ``early_fraction`` an early burst, ratio
+    uniform on ``[early_ratio_low, q01]``, ``q01`` the Weibull's 1 % quantile
+    (:func:`fit_burst_mixture`)."""
 
     shape_k: float
     scale_ratio: float
     scale_m: float
     prior_shape_k: float
     n: int
+    early_fraction: float = 0.0
+    early_ratio_low: float = EARLY_RATIO_LOW
 
     @property
     def mean_sd_ratio(self) -> tuple[float, float]:
         return weibull_mean_sd(self.shape_k, self.scale_ratio)
+
+    def early_range(self, scale: float) -> tuple[float, float]:
+        """The early part's range for a Weibull of scale ``scale`` (ratio or metres)."""
+        hi = weibull_quantile(self.shape_k, scale, 0.01)
+        return self.early_ratio_low * scale / self.scale_ratio, hi
+
+    def cdf_ratio(self, ratio: float) -> float:
+        """P(burst ratio <= ``ratio``) under the two-part law."""
+        main = -math.expm1(-((ratio / self.scale_ratio) ** self.shape_k))
+        lo, hi = self.early_range(self.scale_ratio)
+        early = min(max((ratio - lo) / max(hi - lo, 1e-12), 0.0), 1.0)
+        return self.early_fraction * early + (1.0 - self.early_fraction) * main
 
     def to_json(self) -> dict[str, Any]:
         m, s = self.mean_sd_ratio
@@ -361,6 +468,8 @@ class BurstLaw:
             "scale_m": self.scale_m,
             "prior_shape_k": self.prior_shape_k,
             "n": self.n,
+            "early_fraction": self.early_fraction,
+            "early_ratio_low": self.early_ratio_low,
         }
 
     @classmethod
@@ -373,4 +482,8 @@ class BurstLaw:
             _num(d, "scale_m", where, positive=True),
             _num(d, "prior_shape_k", where, positive=True),
             int(_num(d, "n", where, nonneg=True)),
+            _num(d, "early_fraction", where, nonneg=True) if "early_fraction" in d else 0.0,
+            _num(d, "early_ratio_low", where, positive=True)
+            if "early_ratio_low" in d
+            else EARLY_RATIO_LOW,
         )

@@ -144,10 +144,13 @@ def real_problem() -> fit.FitProblem:
 def test_gradient_matches_finite_differences(real_problem: fit.FitProblem) -> None:
     """jax.value_and_grad through the engine against central differences (float64)."""
     p = real_problem
-    theta = dict(p.theta0)
-    theta["cd"] = theta["cd"] + jnp.asarray([[0.2, -0.1, 0.05, 0.1]])
-    theta["cda_slope"] = theta["cda_slope"] - 0.1
-    theta["log_fill"] = theta["log_fill"] + 0.02
+    # Off the start point in every fitted leaf of the vehicle (unconstrained values).
+    step = {"cd_subcritical": 0.2, "cd_supercritical": -0.1, "log10_re_critical": 0.05}
+    step |= {"width_decades": 0.1, "cda_slope": -0.1, "fill": 0.02}
+    leaves, treedef = jax.tree.flatten(p.theta0)
+    theta = jax.tree.unflatten(
+        treedef, [u + step.get(lab, 0.0) for u, lab in zip(leaves, p.labels, strict=True)]
+    )
     _, grad = p.loss_and_grad(theta)
     flat, unravel = jax.flatten_util.ravel_pytree(theta)
     g = np.asarray(jax.flatten_util.ravel_pytree(grad)[0])
@@ -207,3 +210,30 @@ def test_fit_reduces_vertical_speed_rms_on_a_real_flight(
 def test_cli_rejects_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
     assert fit_cli.main(["/nonexistent/EOSS-999.csv"]) == 2
     assert "neither a file nor a directory" in capsys.readouterr().err
+
+
+def test_fitted_parameters_are_leaves_of_the_vehicle(real_problem: fit.FitProblem) -> None:
+    """The fit's parameters are the vehicle's own leaves: the filter spec (from the model
+    classes' ``fit_bounds``) selects the drag law's four leaves, the gas amount and the
+    parachute's CdA and slope, ``eqx.partition`` splits them off, and the start point
+    combined back is the vehicle with the classes' start values."""
+    import equinox as eqx
+
+    from habjax import balloon as bmod
+    from habjax import drag, parachute
+
+    p = real_problem
+    veh = p.vehicle(p.theta0)
+    spec, bounds = fit.fit_spec(veh, "altitude")
+    picked = eqx.filter(veh, spec)
+    assert isinstance(picked.balloon.drag, drag.CrisisCd)
+    assert picked.balloon.mass_kg is None and picked.payload_mass_kg is None
+    assert picked.parachute.deploy_s is None and picked.balloon.gas_moles is not None
+    want = [*drag.CrisisCd.fit_bounds.values()]
+    want = [*bmod.Balloon.fit_bounds.values(), *want, *parachute.Parachute.fit_bounds.values()]
+    assert bounds == tuple(want) and p.labels == tuple(b.label for b in want)
+    assert jax.tree.structure(eqx.filter(p.theta0, spec)) == jax.tree.structure(p.theta0)
+    for name, b in drag.CrisisCd.fit_bounds.items():
+        assert float(getattr(veh.balloon.drag, name)[0]) == pytest.approx(b.init)
+    # Without the altitude model the slope is not fitted.
+    assert "cda_slope" not in [b.label for b in fit.fit_spec(veh, "constant")[1]]

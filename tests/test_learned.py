@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import math
@@ -74,15 +75,16 @@ def test_fill_population_follows_its_covariate_inside_the_range_seen() -> None:
 def test_drag_is_drawn_given_the_fills() -> None:
     """The vehicle's drag covariance and fill sigmas are the conditional ones of the
     fit's Laplace covariance (inverse of the precision blocks = Schur complements),
-    taken from the flattened theta in ravel_pytree's (sorted-key) order."""
+    found by the names of the flattened theta (``FitResult.flat_names``)."""
     from types import SimpleNamespace
 
     rng = np.random.default_rng(5)
-    theta = {"cd": np.zeros((1, 2)), "cda_slope": np.zeros(1), "log_fill": np.zeros(3)}
+    names = ["cd_subcritical[0]", "cd_supercritical[0]", "cda_slope[0]"]
+    names += [f"fill[{i}]" for i in range(3)]
     a = rng.normal(size=(6, 6))
     cov = a @ a.T + 0.5 * np.eye(6)
     drag, fill_sd = vehicle._conditional_covariances(
-        SimpleNamespace(covariance=cov, theta=theta), 2
+        SimpleNamespace(covariance=cov, flat_names=names), 2
     )
     i, o = [0, 1], [2, 3, 4, 5]
     schur = cov[np.ix_(i, i)] - cov[np.ix_(i, o)] @ np.linalg.solve(
@@ -94,7 +96,7 @@ def test_drag_is_drawn_given_the_fills() -> None:
         var = cov[k, k] - cov[k, rest] @ np.linalg.solve(cov[np.ix_(rest, rest)], cov[rest, k])
         assert fill_sd[j] == pytest.approx(math.sqrt(var), rel=1e-10)
     assert (
-        vehicle._conditional_covariances(SimpleNamespace(covariance=np.eye(2), theta=theta), 2)
+        vehicle._conditional_covariances(SimpleNamespace(covariance=np.eye(2), flat_names=names), 2)
         is None
     )
 
@@ -111,6 +113,53 @@ def test_weibull_fit_is_scipy_without_prior_and_shrinks_to_astra_with_one() -> N
     k6, _ = vehicle.fit_weibull(np.append(five, 0.63))
     assert vehicle.fit_weibull(five, prior_log_sd=math.inf)[0] > k5
     assert 10.0 < k5 < 60.0 and k6 < 0.5 * k5
+
+
+def test_burst_law_keeps_a_probability_for_early_bursts() -> None:
+    """The two-part burst law (Weibull + early part, EM): five normal bursts leave an
+    early burst the Jeffreys posterior mean 0.5 / 6 and a 0.67 burst (EOSS-323) a
+    plausible probability; with that burst among them the fraction is ~1.5 / 7 and the
+    Weibull of the others stays as sharp as without it (it is not widened to fit it)."""
+    five = np.array([0.97, 0.98, 0.99, 1.0, 1.03])
+    k5, lam5, f5 = vehicle.fit_burst_mixture(five)
+    assert f5 == pytest.approx(0.5 / 6, rel=1e-3)
+    assert (k5, lam5) == pytest.approx(vehicle.fit_weibull(five), rel=1e-3)
+    law5 = vehicle.BurstLaw(k5, lam5, 9.4, vehicle.ASTRA_WEIBULL_K, 5, f5)
+    assert 0.01 < law5.cdf_ratio(0.67) < 0.1
+    # Without the early part the Weibull alone makes it all but impossible.
+    assert vehicle.BurstLaw(k5, lam5, 9.4, vehicle.ASTRA_WEIBULL_K, 5).cdf_ratio(0.67) < 1e-3
+    k6, lam6, f6 = vehicle.fit_burst_mixture(np.append(five, 0.67))
+    assert f6 == pytest.approx(1.5 / 7, rel=0.02)
+    assert k6 == pytest.approx(k5, rel=0.05) and lam6 == pytest.approx(lam5, rel=0.01)
+    law6 = vehicle.BurstLaw(k6, lam6, 9.4, vehicle.ASTRA_WEIBULL_K, 6, f6)
+    assert 0.05 < law6.cdf_ratio(0.67) < 0.3
+    assert law6.cdf_ratio(0.4) < 1e-9 and law6.cdf_ratio(5.0) == pytest.approx(1.0)
+    back = vehicle.BurstLaw.from_json(law6.to_json(), "burst")
+    assert back == law6
+
+
+def test_new_flight_fill_is_student_t_with_the_flights_dof() -> None:
+    """A population fitted from n flights predicts a new flight with a Student-t of n - 2
+    (covariate line) or n - 1 degrees of freedom and scale tau sqrt(1 + leverage); the
+    ensemble's draws follow it (KS test) and the file keeps it."""
+    phi = [0.167, 0.19, 0.2, 0.21, 0.22, 0.231]
+    fills = np.exp([0.05, -0.03, 0.04, -0.02, 0.03, -0.04])
+    pop = vehicle.Population.from_flights(
+        fills, np.full(6, 1e-3), log=True, covariate=("free_lift_fraction", phi)
+    )
+    assert pop.dof == 4.0
+    h = 1 / 6 + (0.2 - np.mean(phi)) ** 2 / np.sum((np.asarray(phi) - np.mean(phi)) ** 2)
+    assert pop.predictive_sd(0.2) == pytest.approx(pop.sd_between * math.sqrt(1 + h))
+    assert pop.predictive_sd(0.5) == pytest.approx(pop.predictive_sd(0.231))  # clipped
+    assert vehicle.Population.from_flights(fills, np.full(6, 1e-3), log=True).dof == 5.0
+    assert vehicle.Population.from_json(pop.to_json(), "fill") == pop
+    v = dataclasses.replace(_vehicle(), fill=pop)
+    prior = v.prior(6.0, 9.44, free_lift_fraction=0.2)
+    keys = jax.random.split(jax.random.PRNGKey(11), 20_000)
+    lf = np.log(np.asarray(jax.jit(jax.vmap(lambda k: prior.draw(k)["fill"]))(keys)))
+    t = stats.t(4.0, loc=float(prior.log_fill_mu), scale=float(prior.log_fill_sd))
+    assert stats.kstest(lf, t.cdf).pvalue > 1e-3
+    assert stats.kstest(lf, stats.norm(t.mean(), t.std()).cdf).pvalue < 1e-3
 
 
 def _vehicle() -> vehicle.LearnedVehicle:

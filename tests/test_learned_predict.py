@@ -4,6 +4,7 @@ samples its distributions, contradictions and bad files are errors naming ``vehi
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import subprocess
@@ -56,10 +57,13 @@ def _vehicle() -> learned.LearnedVehicle:
 
 
 def test_file_drag_names_are_the_fit_s() -> None:
+    """The file's drag names are the labels of the fitted leaves of each law's class
+    (what habjax.fit reports), in the law's field order."""
     from habjax.fit import problem
 
-    assert learned.DRAG_NAMES == {k: tuple(v) for k, v in problem._CD_NAMES.items()}
-    assert learned.DRAG_LOG == problem._CD_LOG
+    assert learned.DRAG_NAMES == {"constant": ("cd",), "crisis": problem.CRISIS_NAMES}
+    assert problem.CRISIS_NAMES == tuple(f.name for f in dataclasses.fields(drag.CrisisCd))
+    assert learned.DRAG_LOG == {"constant": (True,), "crisis": (True, True, False, True)}
 
 
 @pytest.fixture(scope="module")

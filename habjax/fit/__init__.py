@@ -5,7 +5,8 @@ The package, one idea per module:
 * :mod:`habjax.fit.data`: a flight prepared for fitting (track, launch facts, phases)
   and the loaders;
 * :mod:`habjax.fit.segments`: the fit's settings and the multiple-shooting segments;
-* :mod:`habjax.fit.problem`: the parameters (leaves of the engine's vehicle), the
+* :mod:`habjax.fit.problem`: the parameters (leaves of the engine's vehicle, selected
+  by the models' ``fit_bounds`` and split off by ``eqx.partition``), the
   segments flown by the engine's own loop (:func:`habjax.integrate.run_steps`), the
   robust loss (see its docstring for the method);
 * :mod:`habjax.fit.optimise`: L-BFGS-B on the jitted value-and-grad, the Laplace
@@ -34,10 +35,10 @@ from habjax.fit.problem import (
     CDA_ALTITUDE_SCALE_M,
     CRISIS_NAMES,
     FitProblem,
-    VerticalModel,
     ascent_law,
     base_params,
     burst_diameter_at,
+    fit_spec,
     fitted_vehicle,
     huber,
     parachute_cda_at,
@@ -49,10 +50,8 @@ from habjax.fit.report import (
     REFERENCE_CDS,
     effective_constant_cd,
     effective_constant_cda,
-    fly,
-    fly_jit,
     format_table,
-    prediction_model,
+    prediction_values,
     rms_table,
     steady_ascent_time_s,
 )
@@ -67,6 +66,7 @@ __all__ = [
     "crisis_cd",
     "ascent_law",
     "fitted_vehicle",
+    "fit_spec",
     "parachute_cda_at",
     "burst_diameter_at",
     "huber",
@@ -78,7 +78,6 @@ __all__ = [
     "flight_data",
     "load_eoss_flight",
     "load_eoss_flights",
-    "VerticalModel",
     "steady_vz",
     "segment_start",
     "FitSettings",
@@ -90,9 +89,7 @@ __all__ = [
     "FitResult",
     "fit_flights",
     "rms_table",
-    "prediction_model",
-    "fly",
-    "fly_jit",
+    "prediction_values",
     "format_table",
     "steady_ascent_time_s",
     "effective_constant_cd",

@@ -20,17 +20,9 @@ from habjax import balloon as bmod
 from habjax.atmosphere import G0_M_S2
 from habjax.fit.data import FlightData
 from habjax.fit.problem import (
-    _CD_BOUNDS,
-    _CD_NAMES,
-    _CDA_BOUNDS_M2,
-    _FILL_BOUND_SIGMAS,
     _SEGMENT_BUCKET,
-    _SLOPE_BOUNDS,
     FitProblem,
-    VerticalModel,
-    _model,
     _residual_jacobian,
-    _unconstrain_cd,
     burst_diameter_at,
 )
 from habjax.fit.segments import FitSettings, build_segments
@@ -60,7 +52,10 @@ class FitResult:
 
     ``values`` / ``sigmas``: constrained parameters per flight (dict name -> (n,) array;
     the Cd-curve entries are shared in a joint fit, so all rows are equal) with their
-    Laplace standard deviations; ``shared`` names what a joint fit shares.
+    Laplace standard deviations; ``shared`` names what a joint fit shares. ``theta``:
+    the unconstrained fitted leaves (the fitted half of ``eqx.partition`` of the
+    vehicle, NumPy leaves), ``flat_names`` the name of each entry of its flattening
+    (the order of ``covariance``).
     ``rms``: vertical-speed and altitude residual RMS per flight, phase and parameter
     set (``"fit"``, ``"default"``, seed / CUSF reference Cds; see
     :func:`rms_table`).
@@ -70,7 +65,7 @@ class FitResult:
     payload_mass_kg: list[float]
     settings: FitSettings
     joint: bool
-    theta: dict[str, np.ndarray]
+    theta: Any  # FreeBalloon with the fitted leaves (None elsewhere), unconstrained
     covariance: np.ndarray  # of the flattened unconstrained theta
     values: dict[str, np.ndarray]
     sigmas: dict[str, np.ndarray]
@@ -86,26 +81,12 @@ class FitResult:
     at_bounds: list[str] = field(default_factory=list)
     shared_covariance: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     rms: dict[str, dict[str, float]] = field(default_factory=dict)
+    flat_names: list[str] = field(default_factory=list)
+    shared_names: list[str] = field(default_factory=list)
 
     @property
     def shared(self) -> list[str]:
-        names = list(_CD_NAMES[self.settings.cd_model])
-        if self.settings.cda_model == "altitude":
-            names.append("cda_slope")
-        return names if self.joint else []
-
-    def model(self) -> VerticalModel:
-        """The fitted values (one row per flight; :func:`habjax.fit.fitted_vehicle` puts
-        them into a vehicle)."""
-        names = _CD_NAMES[self.settings.cd_model]
-        cd = np.stack([self.values[k] for k in names], axis=-1)
-        return VerticalModel(
-            jnp.asarray(cd),
-            jnp.asarray(self.values["fill"]),
-            jnp.asarray(self.values["cda0_m2"]),
-            jnp.asarray(self.values["cda_slope"]),
-            cd_model=self.settings.cd_model,
-        )
+        return list(self.shared_names) if self.joint else []
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-ready summary."""
@@ -145,27 +126,25 @@ class FitResult:
         }
 
 
-def _derived(theta: dict[str, Array], problem: FitProblem) -> dict[str, Array]:
-    """Named constrained parameters per flight (n,) from theta (differentiable)."""
+def _derived(theta: Any, problem: FitProblem) -> dict[str, Array]:
+    """Named constrained parameters per flight (n,) from theta (differentiable): the
+    fitted leaves by label, the CdA slope (0 where not fitted), the burst diameter, the
+    sea-level descent rate and the free lift."""
     data = problem.data
-    m = _model(theta, data)
-    out: dict[str, Array] = {}
-    for j, name in enumerate(_CD_NAMES[data.cd_model]):
-        out[name] = m.cd_params[:, j]
-    out["fill"] = m.fill
-    out["cda0_m2"] = m.cda0_m2
-    out["cda_slope"] = m.cda_slope
+    out = problem.values(theta)
+    fill = out["fill"]
+    out.setdefault("cda_slope", jnp.zeros_like(fill))
     burst_alt = jnp.asarray([f.phases.burst_alt_m for f in problem.flights])
     baro = jnp.asarray([f.burst_pressure_pa for f in problem.flights])
     veh = data.params.vehicle
     assert isinstance(veh, FreeBalloon)
     bal = veh.balloon
-    out["burst_diameter_m"] = burst_diameter_at(bal.gas_moles * m.fill, burst_alt, baro)
+    out["burst_diameter_m"] = burst_diameter_at(bal.gas_moles * fill, burst_alt, baro)
     out["descent_rate_sl_m_s"] = jnp.sqrt(
-        2.0 * veh.payload_mass_kg * G0_M_S2 / (SEA_LEVEL_DENSITY_KG_M3 * m.cda0_m2)
+        2.0 * veh.payload_mass_kg * G0_M_S2 / (SEA_LEVEL_DENSITY_KG_M3 * out["cda0_m2"])
     )
     out["free_lift_kg"] = (
-        bal.gas_moles * m.fill * (bmod.M_AIR_KG_MOL - bal.gas_molar_mass_kg_mol)
+        bal.gas_moles * fill * (bmod.M_AIR_KG_MOL - bal.gas_molar_mass_kg_mol)
         - bal.mass_kg
         - veh.payload_mass_kg
     )
@@ -231,7 +210,7 @@ def fit_flights(
         return float(val), gflat
 
     loss0 = fg(np.asarray(flat0))[0]
-    lo, hi = _bounds(problem)
+    lo, hi = (np.asarray(ravel_pytree(b)[0]) for b in problem.bounds())
     res = optimize.minimize(
         fg,
         np.clip(np.asarray(flat0), lo, hi),
@@ -243,7 +222,7 @@ def fit_flights(
     x = np.asarray(res.x)
     span = hi - lo
     at_bound = (np.abs(x - lo) < 1e-6 * span) | (np.abs(hi - x) < 1e-6 * span)
-    bound_names = _flat_names(problem)
+    bound_names = problem.flat_names()
     theta = unravel(jnp.asarray(x))
     if verbose:
         print(f"fit: loss {loss0:.1f} -> {res.fun:.1f} in {res.nit} iterations ({res.message})")
@@ -261,9 +240,7 @@ def fit_flights(
         jk = np.asarray(jk)
         sig[k] = np.sqrt(np.maximum(np.einsum("ip,pq,iq->i", jk, cov, jk), 0.0))
     # Covariance of the shared (joint) values: the Cd curve's parameters are correlated.
-    shared_names = list(_CD_NAMES[s.cd_model]) + (
-        ["cda_slope"] if s.cda_model == "altitude" else []
-    )
+    shared_names = [b.label for b in problem.data.bounds if not b.per_flight]
     g_shared = np.stack([np.asarray(jac[k])[0] for k in shared_names])
     shared_cov = g_shared @ cov @ g_shared.T if problem.joint else np.zeros((0, 0))
     result = FitResult(
@@ -271,7 +248,7 @@ def fit_flights(
         payload_mass_kg=[f.payload_mass_kg for f in problem.flights],
         settings=s,
         joint=problem.joint,
-        theta={k: np.asarray(v) for k, v in theta.items()},
+        theta=jax.tree.map(np.asarray, theta),
         covariance=cov,
         values=values,
         sigmas=sig,
@@ -286,6 +263,8 @@ def fit_flights(
         residual_lag1=lags,
         at_bounds=[bound_names[i] for i in np.nonzero(at_bound)[0]],
         shared_covariance=shared_cov,
+        flat_names=bound_names,
+        shared_names=shared_names,
     )
     from habjax.fit.report import rms_table
 
@@ -304,7 +283,7 @@ def _merge_results(parts: Sequence[FitResult]) -> FitResult:
         k: np.concatenate([np.atleast_1d(getattr(p, attr)[k]) for p in parts])
         for k in getattr(first, attr)
     }
-    theta = {k: np.concatenate([p.theta[k] for p in parts], axis=0) for k in first.theta}
+    theta = jax.tree.map(lambda *a: np.concatenate(a, axis=0), *[p.theta for p in parts])
     rms: dict[str, dict[str, float]] = {}
     for p in parts:
         rms.update(p.rms)
@@ -330,44 +309,13 @@ def _merge_results(parts: Sequence[FitResult]) -> FitResult:
         residual_lag1={f"{p.flights[0]}:{k}": v for p in parts for k, v in p.residual_lag1.items()},
         at_bounds=[f"{p.flights[0]}:{b}" for p in parts for b in p.at_bounds],
         rms=rms,
+        flat_names=[f"{p.flights[0]}:{n}" for p in parts for n in p.flat_names],
+        shared_names=first.shared_names,
     )
 
 
-def _bounds(problem: FitProblem) -> tuple[np.ndarray, np.ndarray]:
-    """L-BFGS-B box of the flattened unconstrained theta (see ``_CD_BOUNDS``)."""
-    s = problem.settings
-    th = problem.theta0
-    cd_lo = _unconstrain_cd([b[0] for b in _CD_BOUNDS[s.cd_model]], s.cd_model)
-    cd_hi = _unconstrain_cd([b[1] for b in _CD_BOUNDS[s.cd_model]], s.cd_model)
-    f = _FILL_BOUND_SIGMAS * s.fill_prior_frac
-    lo: dict[str, Array] = {
-        "cd": jnp.broadcast_to(jnp.asarray(cd_lo), th["cd"].shape),
-        "log_fill": jnp.full_like(th["log_fill"], -f),
-        "log_cda0": jnp.full_like(th["log_cda0"], math.log(_CDA_BOUNDS_M2[0])),
-    }
-    hi: dict[str, Array] = {
-        "cd": jnp.broadcast_to(jnp.asarray(cd_hi), th["cd"].shape),
-        "log_fill": jnp.full_like(th["log_fill"], f),
-        "log_cda0": jnp.full_like(th["log_cda0"], math.log(_CDA_BOUNDS_M2[1])),
-    }
-    if "cda_slope" in th:
-        lo["cda_slope"] = jnp.full_like(th["cda_slope"], _SLOPE_BOUNDS[0])
-        hi["cda_slope"] = jnp.full_like(th["cda_slope"], _SLOPE_BOUNDS[1])
-    return np.asarray(ravel_pytree(lo)[0]), np.asarray(ravel_pytree(hi)[0])
-
-
-def _flat_names(problem: FitProblem) -> list[str]:
-    """A name for every entry of the flattened theta (e.g. ``cd[0,1]``, ``log_fill[3]``)."""
-    names: list[str] = []
-    for key in sorted(problem.theta0):
-        a = np.asarray(problem.theta0[key])
-        for idx in np.ndindex(a.shape):
-            names.append(f"{key}[{','.join(map(str, idx))}]")
-    return names
-
-
 def _laplace(
-    theta: dict[str, Array], problem: FitProblem
+    theta: Any, problem: FitProblem
 ) -> tuple[np.ndarray, dict[str, float], dict[str, float]]:
     """Covariance of the flattened unconstrained theta (module docstring)."""
     data = problem.data
@@ -397,11 +345,13 @@ def _laplace(
             key = f"{ph_name}_{kind}"
             scales[key] = math.sqrt(s2)
             lags[key] = rho
-    # Prior on the log fills.
-    flat, unravel = ravel_pytree(theta)
-    probe = jax.tree.map(jnp.zeros_like, theta)
-    probe["log_fill"] = jnp.ones_like(theta["log_fill"])
-    sel_fill = np.asarray(ravel_pytree(probe)[0]) > 0
+    # Prior on the log fills (the relative leaves).
+    sel_fill = np.concatenate(
+        [
+            np.full(int(np.asarray(u).size), b.relative)
+            for u, b in zip(jax.tree.leaves(theta), data.bounds, strict=True)
+        ]
+    )
     hess[sel_fill, sel_fill] += 1.0 / float(data.fill_prior_frac) ** 2
     try:
         cov = np.linalg.inv(hess)

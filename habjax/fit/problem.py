@@ -21,8 +21,12 @@ its balloon's drag law, gas amount and its parachute's CdA and CdA slope;
   the observed burst altitude (ideal gas, US76 T and the logged pressure at burst where the
   log has a barometer, else US76 p; physics note 9).
 
-Positive parameters are fitted as logarithms. The ascent Cd curve and the altitude slope
-of CdA are shared by all flights of a joint fit (``joint=True``) or fitted per flight;
+The parameters are the vehicle's own leaves, selected by a filter spec and split off by
+``eqx.partition`` (:func:`fit_spec`): those named in the ``fit_bounds`` table of each
+model class (:class:`habjax.drag.FitBound`: box, log or not, start value, per flight or
+shared); the fit has no parameter table of its own. Positive parameters are fitted as
+logarithms. The ascent Cd curve and the altitude slope of CdA are shared by all flights
+of a joint fit (``joint=True``) or fitted per flight;
 fill and CdA_0 are always per flight (each flight had its own fill and parachute).
 
 Loss (multiple shooting). Each phase (ascent from launch to burst, descent from burst to
@@ -44,9 +48,9 @@ logged neck lift is trusted.
 
 Optimiser: ``scipy.optimize.minimize(method="L-BFGS-B")`` on the jitted
 ``jax.value_and_grad`` of the loss (float64), in the unconstrained (log) parameters,
-inside a box of physically possible values (``_CD_BOUNDS``; the log fill within three
-prior sigmas). One compiled value-and-grad also gives the residual tables and the
-reference-Cd comparisons (they are points of the same parameter space).
+inside a box of physically possible values (the ``fit_bounds`` table of each model
+class; the log fill within three prior sigmas). One compiled value-and-grad also gives
+the residual tables and the reference-Cd comparisons (they are points of the same parameter space).
 
 Uncertainty (Laplace approximation): the Gauss-Newton Hessian ``J^T W J`` of the
 residuals at the optimum (``jax.jacfwd``; ``W`` the Huber IRLS weights), per phase and
@@ -64,8 +68,9 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from typing import Any, cast
 
 import equinox as eqx
 import jax
@@ -78,6 +83,7 @@ from jax.typing import ArrayLike
 from habjax import balloon as bmod
 from habjax import drag, parachute
 from habjax.atmosphere import air_properties, gravity, standard_atmosphere
+from habjax.drag import FitBound
 from habjax.fit.data import FlightData
 from habjax.fit.segments import CD_MODELS, FitSettings, Segments, build_segments
 from habjax.integrate import initial_state, run_steps
@@ -89,7 +95,7 @@ from habjax.winds.analytic import ConstantWind
 CDA_ALTITUDE_SCALE_M = parachute.CDA_ALTITUDE_SCALE_M
 # Parameters of the crisis curve: Cd below / above the crisis, log10 of its Reynolds
 # number, and its width in decades of Re (logistic scale).
-CRISIS_NAMES = ("cd_subcritical", "cd_supercritical", "log10_re_critical", "width_decades")
+CRISIS_NAMES = tuple(drag.CrisisCd.fit_bounds)
 _NO_BURST_DIAMETER_M = 1.0e3  # segments never burst: they end at the observed burst
 _NO_GROUND_M = -1.0e4  # ... nor land: they end before the observed landing
 _PAST_S = -1.0e6  # descent segments: burst long ago, parachute fully open
@@ -137,6 +143,15 @@ def ascent_law(cd_params: ArrayLike, cd_model: str) -> drag.AscentDrag:
     if cd_model == "crisis":
         return drag.CrisisCd(p[..., 0], p[..., 1], p[..., 2], p[..., 3])
     raise ValueError(f"cd_model: unknown {cd_model!r}; allowed: {', '.join(CD_MODELS)}")
+
+
+def law_class(cd_model: str) -> type[drag.AscentDrag]:
+    """The drag law class of a ``cd_model`` name: ``"constant"`` :class:`habjax.drag.ConstantCd`,
+    ``"crisis"`` :class:`habjax.drag.CrisisCd`."""
+    laws = {"constant": drag.ConstantCd, "crisis": drag.CrisisCd}
+    if cd_model not in laws:
+        raise ValueError(f"cd_model: unknown {cd_model!r}; allowed: {', '.join(CD_MODELS)}")
+    return cast("type[drag.AscentDrag]", laws[cd_model])
 
 
 def fitted_vehicle(
@@ -289,25 +304,52 @@ def simulate_segments(
 
 
 # --------------------------------------------------------------------------------------
-# The fit problem: parameters, loss, residuals
+# The fit problem: parameters (leaves of the vehicle, eqx.partition), loss, residuals
 # --------------------------------------------------------------------------------------
 
-_CD_INIT = {"constant": (0.27,), "crisis": (0.6, 0.2, 5.4, 0.15)}
-# Bounds of the physical parameters (L-BFGS-B box, in the constrained values): Cds of
-# a bluff body, the crisis inside Re 1e4-3e6, CdA of any parachute. They keep the
-# optimiser out of unphysical corners where a near-zero free lift with a near-zero Cd
-# lets the balloon's inertia (minutes of relaxation) imitate speed changes that the
-# Cd model cannot produce.
-_CD_BOUNDS = {
-    "constant": ((0.02, 3.0),),
-    "crisis": ((0.02, 3.0), (0.02, 3.0), (4.0, 6.5), (0.02, 2.0)),
-}
-_CDA_BOUNDS_M2 = (0.05, 100.0)
-_SLOPE_BOUNDS = (-3.0, 3.0)
 _FILL_BOUND_SIGMAS = 3.0  # log fill within +-3 prior sigmas (a truncated prior)
-_CD_LOG = {"constant": (True,), "crisis": (True, True, False, True)}
-_CD_NAMES = {"constant": ("cd",), "crisis": CRISIS_NAMES}
 _SEGMENT_BUCKET = 8  # pad the segment count to a multiple of this: fewer recompiles
+# The models of a FreeBalloon whose ``fit_bounds`` tables (drag.FitBound) name the leaves
+# that the fit fits: the balloon's drag law, the balloon, the parachute.
+_FIT_MODELS = (
+    lambda v: v.balloon.drag,
+    lambda v: v.balloon,
+    lambda v: v.parachute,
+)
+
+
+def _leaf_getter(get: Callable[[FreeBalloon], Any], name: str) -> Callable[[FreeBalloon], Any]:
+    return lambda v: getattr(get(v), name)
+
+
+def fit_spec(vehicle: FreeBalloon, cda_model: str) -> tuple[FreeBalloon, tuple[FitBound, ...]]:
+    """The filter spec of the fitted leaves of ``vehicle`` (a PyTree like it, True at each
+    fitted leaf; ``eqx.partition(vehicle, spec)`` splits it) and their
+    :class:`habjax.drag.FitBound` in the leaves' order: every leaf named in the
+    ``fit_bounds`` table of its drag law, its balloon and its parachute (the parachute's
+    ``cda_slope`` only with ``cda_model="altitude"``)."""
+    wheres: list[Callable[[FreeBalloon], Any]] = []
+    bounds: list[FitBound] = []
+    for get in _FIT_MODELS:
+        for name, b in type(get(vehicle)).fit_bounds.items():
+            if name == "cda_slope" and cda_model != "altitude":
+                continue
+            wheres.append(_leaf_getter(get, name))
+            bounds.append(b)
+    pick = lambda v: [w(v) for w in wheres]
+    spec = eqx.tree_at(pick, jax.tree.map(lambda _: False, vehicle), [True] * len(wheres))
+    index = eqx.tree_at(pick, jax.tree.map(lambda _: -1, vehicle), list(range(len(wheres))))
+    order = [i for i in jax.tree.leaves(index) if i >= 0]
+    return spec, tuple(bounds[i] for i in order)
+
+
+def _to_free(x: Array, b: FitBound) -> Array:
+    """Unconstrained value of a leaf value (a factor of the vehicle's own if relative)."""
+    return jnp.log(x) if b.log else x
+
+
+def _from_free(u: Array, b: FitBound) -> Array:
+    return jnp.exp(u) if b.log else u
 
 
 class _Data(eqx.Module):
@@ -316,68 +358,61 @@ class _Data(eqx.Module):
     params: Params  # base Params, leading flight axis
     env: Env
     seg: dict[str, Array]
-    cd_group: Array  # (n,) int: row of theta["cd"] each flight uses
-    slope_group: Array  # (n,) int: entry of theta["cda_slope"] each flight uses
+    static: FreeBalloon  # eqx.partition: the vehicle's leaves the fit does not fit
+    reference: FreeBalloon  # ... the fitted leaves' own values (relative leaves' unit)
+    group: Array  # (n,) int: entry of a shared leaf each flight uses
     fill_prior_frac: Array
     huber_delta: Array
+    bounds: tuple[FitBound, ...] = eqx.field(static=True)  # fitted leaves, leaf order
     cfg: Config = eqx.field(static=True)
     n_steps: int = eqx.field(static=True)
     cd_model: str = eqx.field(static=True)
     cda_model: str = eqx.field(static=True)
 
 
-def _constrain_cd(u: Array, cd_model: str) -> Array:
-    logs = jnp.asarray(_CD_LOG[cd_model])
-    return jnp.where(logs, jnp.exp(u), u)
+def _leaf_values(theta: FreeBalloon, data: _Data, absolute: bool) -> list[Array]:
+    """The fitted leaves' constrained values per flight ((n,) each, leaf order): the
+    leaf itself (``absolute``) or, for a relative leaf, its factor."""
+    out = []
+    refs = jax.tree.leaves(data.reference)
+    for u, r, b in zip(jax.tree.leaves(theta), refs, data.bounds, strict=True):
+        x = _from_free(u, b)
+        if not b.per_flight:
+            x = x[data.group]
+        out.append(x * r if (absolute and b.relative) else x)
+    return out
 
 
-def _unconstrain_cd(c: Sequence[float], cd_model: str) -> np.ndarray:
-    return np.array([math.log(v) if lg else v for v, lg in zip(c, _CD_LOG[cd_model], strict=True)])
+def fitted_leaves(theta: FreeBalloon, data: _Data) -> FreeBalloon:
+    """The flights' stacked vehicles of the unconstrained fitted leaves ``theta`` (the
+    fitted half of ``eqx.partition``): ``eqx.combine`` with the rest."""
+    treedef = jax.tree.structure(theta)
+    diff = jax.tree.unflatten(treedef, _leaf_values(theta, data, absolute=True))
+    return eqx.combine(diff, data.static)
 
 
-class VerticalModel(eqx.Module):
-    """The fitted values, one row per flight (or scalars for one flight): ``cd_params``
-    (n, k) of the ascent law :func:`ascent_law` (``cd_model``), ``fill`` (n,) [-],
-    ``cda0_m2`` (n,) [m^2], ``cda_slope`` (n,) [-]. Numbers only: :meth:`vehicle` puts
-    them into the engine's vehicle, which the engine flies."""
-
-    cd_params: Array
-    fill: Array
-    cda0_m2: Array
-    cda_slope: Array
-    cd_model: str = eqx.field(static=True, default="crisis")
-
-    def row(self, i: ArrayLike) -> VerticalModel:
-        """The values of flight ``i`` (scalar leaves; ``cd_params`` (k,))."""
-        return jax.tree.map(lambda a: a[i], self)
-
-    def vehicle(self, base: FreeBalloon) -> FreeBalloon:
-        """``base`` with these values (:func:`fitted_vehicle`)."""
-        law = ascent_law(self.cd_params, self.cd_model)
-        return fitted_vehicle(base, law, self.fill, self.cda0_m2, self.cda_slope)
+def named_values(theta: FreeBalloon, data: _Data) -> dict[str, Array]:
+    """The fitted values per flight by their ``FitBound.label`` ((n,) each; the fill a
+    factor of the neck-lift gas amount)."""
+    vals = _leaf_values(theta, data, absolute=False)
+    return {b.label: v for b, v in zip(data.bounds, vals, strict=True)}
 
 
-def _model(theta: dict[str, Array], data: _Data) -> VerticalModel:
-    cd = _constrain_cd(theta["cd"], data.cd_model)[data.cd_group]
-    n = theta["log_fill"].shape[0]
-    slope = (
-        theta["cda_slope"][data.slope_group]
-        if data.cda_model == "altitude"
-        else jnp.zeros((n,), theta["log_fill"].dtype)
-    )
-    return VerticalModel(
-        cd, jnp.exp(theta["log_fill"]), jnp.exp(theta["log_cda0"]), slope, cd_model=data.cd_model
-    )
-
-
-def _fitted_params(theta: dict[str, Array], data: _Data) -> Params:
+def _fitted_params(theta: FreeBalloon, data: _Data) -> Params:
     """The flights' stacked Params with the vehicle leaves of ``theta``."""
-    veh = data.params.vehicle
-    assert isinstance(veh, FreeBalloon)
-    return eqx.tree_at(lambda p: p.vehicle, data.params, _model(theta, data).vehicle(veh))
+    return eqx.tree_at(lambda p: p.vehicle, data.params, fitted_leaves(theta, data))
 
 
-def _scaled_residuals(theta: dict[str, Array], data: _Data) -> tuple[Array, Array]:
+def _fill_prior(theta: FreeBalloon, data: _Data) -> Array:
+    """Sum over the relative leaves (the fill) of ``(log factor / fill_prior_frac)^2 / 2``."""
+    total = jnp.zeros((), data.fill_prior_frac.dtype)
+    for u, b in zip(jax.tree.leaves(theta), data.bounds, strict=True):
+        if b.relative:
+            total = total + 0.5 * jnp.sum((u / data.fill_prior_frac) ** 2)
+    return total
+
+
+def _scaled_residuals(theta: FreeBalloon, data: _Data) -> tuple[Array, Array]:
     """(r_z, r_v), (S, J): scaled altitude and vertical-speed residuals (0 where masked)."""
     params = _fitted_params(theta, data)
     z, v = simulate_segments(params, data.env, data.cfg, data.seg, data.n_steps)
@@ -393,12 +428,11 @@ def huber(r: ArrayLike, delta: ArrayLike) -> Array:
     return jnp.where(a <= delta, 0.5 * a * a, delta * (a - 0.5 * delta))
 
 
-def _loss(theta: dict[str, Array], data: _Data) -> tuple[Array, tuple[Array, Array]]:
+def _loss(theta: FreeBalloon, data: _Data) -> tuple[Array, tuple[Array, Array]]:
     """Huber loss of the scaled residuals plus the fill prior; aux: the residuals."""
     rz, rv = _scaled_residuals(theta, data)
     d = data.huber_delta
-    prior = theta["log_fill"] / data.fill_prior_frac
-    total = jnp.sum(huber(rz, d)) + jnp.sum(huber(rv, d)) + 0.5 * jnp.sum(prior * prior)
+    total = jnp.sum(huber(rz, d)) + jnp.sum(huber(rv, d)) + _fill_prior(theta, data)
     return total, (rz, rv)
 
 
@@ -409,7 +443,7 @@ _loss_and_grad = eqx.filter_jit(jax.value_and_grad(_loss, has_aux=True))
 
 
 @eqx.filter_jit
-def _residual_jacobian(theta: dict[str, Array], data: _Data) -> tuple[Array, Array]:
+def _residual_jacobian(theta: FreeBalloon, data: _Data) -> tuple[Array, Array]:
     """d(r_z, r_v)/d(theta) flattened: (2, S*J, P) and the residuals (2, S*J)."""
     flat, unravel = ravel_pytree(theta)
 
@@ -422,10 +456,14 @@ def _residual_jacobian(theta: dict[str, Array], data: _Data) -> tuple[Array, Arr
 
 @dataclass(frozen=True, eq=False)
 class FitProblem:
-    """A set of flights ready to fit: segments, base Params, parameter layout.
+    """A set of flights ready to fit: segments, base Params, the fitted leaves.
 
-    Build with :meth:`FitProblem.create`. ``joint`` shares the ascent Cd curve and the
-    CdA altitude slope between flights; otherwise every flight has its own.
+    Build with :meth:`FitProblem.create`. The parameters ``theta`` are the fitted half of
+    ``eqx.partition`` of the flights' vehicle (:func:`fit_spec`), unconstrained (logs of
+    positive leaves, the fill as the log of its factor; :class:`habjax.drag.FitBound`).
+    ``joint`` shares the leaves that are not ``per_flight`` (the drag law, the CdA
+    altitude slope) between flights (shape (1,)); otherwise every flight has its own
+    (shape (n,)).
     """
 
     flights: tuple[FlightData, ...]
@@ -433,7 +471,7 @@ class FitProblem:
     joint: bool
     segments: Segments
     data: _Data
-    theta0: dict[str, Array]
+    theta0: FreeBalloon
 
     @classmethod
     def create(
@@ -460,70 +498,124 @@ class FitProblem:
         n = len(flights)
         groups = np.zeros(n, np.int32) if joint else np.arange(n, dtype=np.int32)
         n_groups = 1 if joint else n
+        veh = params.vehicle
+        assert isinstance(veh, FreeBalloon)
+        law_cls = law_class(s.cd_model)
+        dtype = veh.balloon.gas_moles.dtype
+        law = law_cls(
+            *(jnp.full((n,), cast(float, b.init), dtype) for b in law_cls.fit_bounds.values())
+        )
+        cda0 = jnp.asarray([_cda_guess(f) for f in flights], dtype)
+        template = fitted_vehicle(veh, law, 1.0, cda0, 0.0)
+        spec, bounds = fit_spec(template, s.cda_model)
+        reference, static = eqx.partition(template, spec)
+
+        def start(x: Array, b: FitBound) -> Array:
+            x0 = jnp.ones_like(x) if b.relative else x if b.init is None else x * 0 + b.init
+            u = _to_free(x0, b)
+            return u if b.per_flight else u[:n_groups]
+
+        leaves, treedef = jax.tree.flatten(reference)
+        theta0 = jax.tree.unflatten(
+            treedef, [start(x, b) for x, b in zip(leaves, bounds, strict=True)]
+        )
         data = _Data(
             params=params,
             env=env,
             seg=seg.device(),
-            cd_group=jnp.asarray(groups),
-            slope_group=jnp.asarray(groups),
+            static=static,
+            reference=reference,
+            group=jnp.asarray(groups),
             fill_prior_frac=jnp.asarray(s.fill_prior_frac),
             huber_delta=jnp.asarray(s.huber_delta),
+            bounds=bounds,
             cfg=cfg,
             n_steps=s.n_steps,
             cd_model=s.cd_model,
             cda_model=s.cda_model,
         )
-        cd0 = np.tile(_unconstrain_cd(_CD_INIT[s.cd_model], s.cd_model), (n_groups, 1))
-        theta0: dict[str, Array] = {
-            "cd": jnp.asarray(cd0),
-            "log_fill": jnp.zeros(n),
-            "log_cda0": jnp.log(jnp.asarray([_cda_guess(f) for f in flights])),
-        }
-        if s.cda_model == "altitude":
-            theta0["cda_slope"] = jnp.zeros(n_groups)
         return cls(flights, s, joint, seg, data, theta0)
 
-    def model(self, theta: dict[str, Array]) -> VerticalModel:
-        """The constrained per-flight parameters of ``theta``."""
-        return _model(theta, self.data)
+    @property
+    def labels(self) -> tuple[str, ...]:
+        """The fitted leaves' labels, leaf order (``FitBound.label``)."""
+        return tuple(b.label for b in self.data.bounds)
 
-    def loss(self, theta: dict[str, Array]) -> float:
+    def values(self, theta: FreeBalloon) -> dict[str, Array]:
+        """The constrained fitted values per flight by label (:func:`named_values`)."""
+        return named_values(theta, self.data)
+
+    def vehicle(self, theta: FreeBalloon) -> FreeBalloon:
+        """The flights' stacked vehicles (leading flight axis) of ``theta``."""
+        return fitted_leaves(theta, self.data)
+
+    def loss(self, theta: FreeBalloon) -> float:
         """The loss at ``theta`` (float)."""
         return float(self.loss_and_grad(theta)[0])
 
-    def loss_and_grad(self, theta: dict[str, Array]) -> tuple[Array, dict[str, Array]]:
+    def loss_and_grad(self, theta: FreeBalloon) -> tuple[Array, FreeBalloon]:
         """The jitted ``jax.value_and_grad`` of the loss at ``theta``: (loss, grad)."""
         (val, _), grad = _loss_and_grad(theta, self.data)
         return val, grad
 
-    def residuals(self, theta: dict[str, Array]) -> tuple[np.ndarray, np.ndarray]:
+    def residuals(self, theta: FreeBalloon) -> tuple[np.ndarray, np.ndarray]:
         """Simulated minus observed altitude [m] and vertical speed [m/s] at the compared
         fixes, (S, J) each, 0 where masked."""
         (_, (rz, rv)), _ = _loss_and_grad(theta, self.data)
         seg = self.segments
         return np.asarray(rz) * seg.sigma_z_m, np.asarray(rv) * seg.sigma_vz_m_s
 
+    def theta_of(self, values: dict[str, ArrayLike]) -> FreeBalloon:
+        """The parameters of constrained ``values`` by label (scalars or one per entry;
+        labels not given keep :attr:`theta0`'s)."""
+        leaves, treedef = jax.tree.flatten(self.theta0)
+        out = []
+        for u0, b in zip(leaves, self.data.bounds, strict=True):
+            if b.label in values:
+                x = jnp.broadcast_to(jnp.asarray(values[b.label], u0.dtype), u0.shape)
+                u0 = _to_free(x, b)
+            out.append(u0)
+        return jax.tree.unflatten(treedef, out)
+
     def reference_theta(
         self, cd: float, cda0_m2: Sequence[float] | np.ndarray, fill: float = 1.0
-    ) -> dict[str, Array]:
+    ) -> FreeBalloon:
         """The parameters of a constant ascent ``cd``, a constant CdA per flight and a
-        fill factor, in this problem's layout (the crisis curve with equal ends is a
-        constant)."""
-        s = self.settings
-        row = (
-            (cd,)
-            if s.cd_model == "constant"
-            else (cd, cd, _CD_INIT["crisis"][2], _CD_INIT["crisis"][3])
+        fill factor (the crisis curve with equal ends is a constant)."""
+        return self.theta_of(
+            {
+                "cd": cd,
+                "cd_subcritical": cd,
+                "cd_supercritical": cd,
+                "fill": fill,
+                "cda0_m2": np.asarray(cda0_m2, float),
+                "cda_slope": 0.0,
+            }
         )
-        theta = dict(self.theta0)
-        theta["cd"] = jnp.asarray(
-            np.tile(_unconstrain_cd(row, s.cd_model), (self.theta0["cd"].shape[0], 1))
-        )
-        theta["log_fill"] = jnp.full_like(self.theta0["log_fill"], math.log(fill))
-        theta["log_cda0"] = jnp.log(jnp.asarray(cda0_m2, self.theta0["log_cda0"].dtype))
-        if "cda_slope" in theta:
-            theta["cda_slope"] = jnp.zeros_like(theta["cda_slope"])
-        return theta
+
+    def bounds(self) -> tuple[FreeBalloon, FreeBalloon]:
+        """The L-BFGS-B box of ``theta`` (low, high trees): each leaf's
+        :class:`~habjax.drag.FitBound` box, unconstrained; the fill's also within
+        +-3 prior sigmas."""
+        leaves, treedef = jax.tree.flatten(self.theta0)
+        f = _FILL_BOUND_SIGMAS * self.settings.fill_prior_frac
+        lo, hi = [], []
+        for u0, b in zip(leaves, self.data.bounds, strict=True):
+            a, c = (math.log(b.lo), math.log(b.hi)) if b.log else (b.lo, b.hi)
+            if b.relative:
+                a, c = max(a, -f), min(c, f)
+            lo.append(jnp.full_like(u0, a))
+            hi.append(jnp.full_like(u0, c))
+        return jax.tree.unflatten(treedef, lo), jax.tree.unflatten(treedef, hi)
+
+    def flat_names(self) -> list[str]:
+        """A name for every entry of the flattened ``theta`` (``ravel_pytree`` order),
+        e.g. ``cd_subcritical[0]``, ``fill[3]``."""
+        return [
+            f"{b.label}[{i}]"
+            for u, b in zip(jax.tree.leaves(self.theta0), self.data.bounds, strict=True)
+            for i in range(int(np.asarray(u).size))
+        ]
 
 
 def _require_x64() -> None:
@@ -554,7 +646,8 @@ def _cda_guess(fl: FlightData) -> float:
     """CdA_0 [m^2]: the launch facts' parachute, else from the descent below 10 km (median
     of ``2 m g / (rho v^2)``)."""
     if fl.cda_guess_m2 is not None:
-        return float(np.clip(fl.cda_guess_m2, *_CDA_BOUNDS_M2))
+        b = parachute.Parachute.fit_bounds["cda_m2"]
+        return float(np.clip(fl.cda_guess_m2, b.lo, b.hi))
     ph = fl.phases
     sel = np.zeros(len(fl.tel), bool)
     sel[ph.descent] = True

@@ -4,21 +4,18 @@ effective constants."""
 from __future__ import annotations
 
 import math
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
-import equinox as eqx
 import jax.numpy as jnp
 import numpy as np
-from jax import Array
 
 from habjax import balloon as bmod
-from habjax import parachute
+from habjax import drag, parachute
 from habjax.atmosphere import G0_M_S2, gravity, standard_atmosphere
+from habjax.drag import FitBound
 from habjax.fit.data import _GAS
-from habjax.fit.problem import _CD_LOG, _CD_NAMES, FitProblem, VerticalModel
-from habjax.integrate import initial_state, run_steps
-from habjax.state import ASCENT, DESCENT, LANDED, Config, Env, Params, State
-from habjax.vehicle import FreeBalloon
+from habjax.fit.problem import FitProblem, ascent_law, law_class
+from habjax.state import ASCENT, DESCENT
 
 if TYPE_CHECKING:
     from habjax.fit.optimise import FitResult
@@ -37,7 +34,7 @@ REFERENCE_CDS = {
 
 
 def rms_table(
-    problem: FitProblem, theta: dict[str, Array], *, references: bool = True
+    problem: FitProblem, theta: Any, *, references: bool = True
 ) -> dict[str, dict[str, float]]:
     """RMS of vertical-speed [m/s] and altitude [m] residuals per flight and phase.
 
@@ -46,8 +43,6 @@ def rms_table(
     the CdA of habjax's default 5 m/s sea-level descent rate) and, with ``references``,
     each of :data:`REFERENCE_CDS` (ascent only; fill as logged).
     """
-    from habjax import drag
-
     seg = problem.segments
     mass = np.array([f.payload_mass_kg for f in problem.flights])
     cda_default = np.asarray(parachute.descent_rate_to_cda(5.0, mass))
@@ -79,32 +74,34 @@ def rms_table(
 # --------------------------------------------------------------------------------------
 
 
-def prediction_model(
+def prediction_values(
     result: FitResult, flight: str | None = None, payload_mass_kg: float | None = None
-) -> tuple[VerticalModel, float]:
-    """The fitted values of one flight (scalar leaves, ``cd_params`` (k,)) and its burst
-    diameter [m] (:meth:`VerticalModel.vehicle` puts them into a vehicle; :func:`fly`).
+) -> dict[str, Any]:
+    """The fitted values for one flight: ``law`` (the ascent-drag law,
+    :func:`habjax.fit.ascent_law`), ``fill`` [-], ``cda0_m2`` [m^2], ``cda_slope`` [-] and
+    ``burst_diameter_m`` [m] (:func:`habjax.fit.fitted_vehicle` puts them into a vehicle).
 
     ``flight``: that fitted flight's own values. None: a flight the fit has not seen:
-    the shared (or mean) Cd curve and CdA slope, the geometric-mean fill, the median
-    burst diameter (an early burst, like EOSS-323's, would pull a mean down), and CdA_0 =
-    ``payload_mass_kg`` times the geometric mean of the fitted CdA_0 per kilogram of
-    payload (a parachute sized to the same sea-level descent rate; without
-    ``payload_mass_kg``, the geometric-mean CdA_0).
+    the shared (or mean; geometric for the leaves fitted as logs) Cd curve and CdA
+    slope, the geometric-mean fill, the median burst diameter (an early burst, like
+    EOSS-323's, would pull a mean down), and CdA_0 = ``payload_mass_kg`` times the
+    geometric mean of the fitted CdA_0 per kilogram of payload (a parachute sized to the
+    same sea-level descent rate; without ``payload_mass_kg``, the geometric-mean CdA_0).
     """
+    v = result.values
+    bounds = _law_bounds(result.settings.cd_model)
     if flight is not None:
         if flight not in result.flights:
             raise ValueError(f"flight: {flight!r} not in the fit ({', '.join(result.flights)})")
         i = result.flights.index(flight)
-        return result.model().row(i), float(result.values["burst_diameter_m"][i])
-    v = result.values
+        one = {k: float(np.asarray(a)[i]) for k, a in v.items()}
+        cd = [one[b.label] for b in bounds]
+        return {
+            "law": ascent_law(jnp.asarray(cd), result.settings.cd_model),
+            **{k: one[k] for k in ("fill", "cda0_m2", "cda_slope", "burst_diameter_m")},
+        }
     gmean = lambda a: float(np.exp(np.mean(np.log(np.asarray(a)))))
-    cd = [
-        gmean(v[k]) if lg else float(np.mean(v[k]))
-        for k, lg in zip(
-            _CD_NAMES[result.settings.cd_model], _CD_LOG[result.settings.cd_model], strict=True
-        )
-    ]
+    cd = [gmean(v[b.label]) if b.log else float(np.mean(v[b.label])) for b in bounds]
     if payload_mass_kg is None:
         cda0 = gmean(v["cda0_m2"])
     else:
@@ -113,52 +110,17 @@ def prediction_model(
         cda0 = payload_mass_kg * gmean(
             np.asarray(v["cda0_m2"]) / np.asarray(result.payload_mass_kg)
         )
-    model = VerticalModel(
-        jnp.asarray(cd),
-        jnp.asarray(gmean(v["fill"])),
-        jnp.asarray(cda0),
-        jnp.asarray(float(np.mean(v["cda_slope"]))),
-        cd_model=result.settings.cd_model,
-    )
-    return model, float(np.median(v["burst_diameter_m"]))
+    return {
+        "law": ascent_law(jnp.asarray(cd), result.settings.cd_model),
+        "fill": gmean(v["fill"]),
+        "cda0_m2": cda0,
+        "cda_slope": float(np.mean(v["cda_slope"])),
+        "burst_diameter_m": float(np.median(v["burst_diameter_m"])),
+    }
 
 
-def fly(
-    params: Params,
-    env: Env,
-    cfg: Config,
-    model: VerticalModel,
-    state0: State | None = None,
-    save: bool = True,
-) -> dict[str, Array]:
-    """One flight of ``params`` with the fitted values ``model`` (one row: scalar leaves)
-    in its vehicle (:meth:`VerticalModel.vehicle`), flown by the engine's own loop
-    (:func:`habjax.integrate.run_steps`, ``cfg.n_steps`` steps; landed members stay
-    frozen) from launch or from ``state0``. Pure (jit / vmap it). Returns the final
-    ``burst_*``/``land_*`` event fields and ``landed`` (scalars) and, with ``save``,
-    every step's ``t_s``, ``lat_deg``, ``lon_deg``, ``alt_m``, ``vz_m_s``, ``phase``
-    ((n_steps + 1,) each)."""
-    veh = params.vehicle
-    assert isinstance(veh, FreeBalloon)
-    p = eqx.tree_at(lambda q: q.vehicle, params, model.vehicle(veh))
-    s0 = initial_state(p, env, cfg) if state0 is None else state0
-    final, traj = run_steps(s0, p, env, cfg, cfg.n_steps)
-    out: dict[str, Array] = dict(traj) if save else {}
-    ev = final.events
-    out.update(
-        burst_t_s=ev.burst_t_s,
-        burst_alt_m=ev.burst_alt_m,
-        burst_lat_deg=ev.burst_lat_deg,
-        burst_lon_deg=ev.burst_lon_deg,
-        land_t_s=ev.land_t_s,
-        land_lat_deg=ev.land_lat_deg,
-        land_lon_deg=ev.land_lon_deg,
-        landed=final.phase == LANDED,
-    )
-    return out
-
-
-fly_jit = eqx.filter_jit(fly)
+def _law_bounds(cd_model: str) -> tuple[FitBound, ...]:
+    return tuple(law_class(cd_model).fit_bounds.values())
 
 
 def _pm(v: float, s: float, digits: int = 3) -> str:
@@ -170,7 +132,7 @@ def _pm(v: float, s: float, digits: int = 3) -> str:
 def format_table(result: FitResult) -> str:
     """The fit as a text table: parameters with 1-sigma, and vertical-speed RMS [m/s]."""
     v, sg = result.values, result.sigmas
-    names = _CD_NAMES[result.settings.cd_model]
+    names = [b.label for b in _law_bounds(result.settings.cd_model)]
     lines = []
     kind = "joint" if result.joint else "per flight"
     lines.append(
