@@ -64,6 +64,7 @@ from habjax.state import (
     Params,
     State,
 )
+from habjax.step_noise import step_normals
 from habjax.vehicle import FloatRates, FreeBalloon
 
 __all__ = [
@@ -147,11 +148,14 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     dt = cfg.dt_s
     dtype = state.alt_m.dtype
     phase = state.phase
-    # One key per step and one draw for every random process of the step (gusts: 0-2,
-    # wind error: 3-4), so a member gets the same noise whatever the chunking.
+    # The step's noise, from the member's key and the step number: the same whatever the
+    # chunking (habjax.step_noise: an unrolled hash, not jax.random's rolled CPU loop).
+    # Wind error: stream 0 (one hash); gusts: streams 1-2.
     noise = jnp.zeros((5,), dtype)
-    if cfg.wind_error or (cfg.turbulence and isinstance(params.vehicle, FreeBalloon)):
-        noise = jax.random.normal(jax.random.fold_in(params.key, state.step), (5,), dtype)
+    if cfg.wind_error:
+        noise = noise.at[3:].set(step_normals(params.key, state.step, 2, dtype, stream=0))
+    if cfg.turbulence and isinstance(params.vehicle, FreeBalloon):
+        noise = noise.at[:3].set(step_normals(params.key, state.step, 3, dtype, stream=1))
     if isinstance(params.vehicle, FreeBalloon):
         disp, vel1, gust1, inside, (d0, d1) = physics_motion(state, params, env, cfg, dt, noise)
     else:

@@ -191,7 +191,7 @@ class State(eqx.Module):
     gust_m_s: Array  # (3,) turbulence (Dryden / OU)
     wind_err_m_s: Array  # (2,) correlated wind error east, north
     phase: Array  # int32: ASCENT, FLOAT, DESCENT, LANDED
-    step: Array  # int32 step counter (keys: fold_in(key, step))
+    step: Array  # int32 step counter (the step noise: habjax.step_noise.step_normals)
     max_alt_m: Array
     left_domain: Array  # bool: the member met winds outside the source's domain
     events: Events
