@@ -6,6 +6,11 @@ for N = 1, 10^3, 10^4, 10^5 members in both flight models, plus 10^6 members in 
 
     python benchmarks/bench_ensemble.py            # full table (several minutes)
     python benchmarks/bench_ensemble.py --quick    # N <= 10^4 only
+    python benchmarks/bench_ensemble.py --one MODE N CHUNK DT REPEATS   # one row
+                                                   # (CHUNK 0: the library's choice)
+
+Every row runs with the library's chunk size (``habjax.ensemble.chunk_size_for``: all
+members up to 10^4, else chunks of 10^4), as the CLI does by default.
 
 Targets (issue "Flight simulator and Monte Carlo ensemble", 2 CPU cores): constant-rate
 10^4 members <= 0.5 s warm; physics with turbulence 10^4 members (~2.5 h flight) <= 10 s;
@@ -55,17 +60,19 @@ def _one(mode: str, n: int, chunk: int, dt: float, repeats: int) -> dict:
     unc = ensemble.Uncertainty()
     unc_arr = unc.as_arrays(b.params.launch_lat_deg.dtype)
     key = jax.random.PRNGKey(0)
-    size = min(chunk, n)
+    chunk_arg = chunk if chunk > 0 else None
+    size = ensemble.chunk_size_for(n) if chunk_arg is None else min(chunk, n)
+    size = min(size, 1 << max(n - 1, 0).bit_length())  # as run_ensemble rounds
     idx = jax.numpy.arange(size, dtype=jax.numpy.int32)
     t0 = time.perf_counter()
     ensemble._chunk.lower(b.params, unc_arr, key, idx, b.env, b.cfg, 1).compile()
     compile_s = time.perf_counter() - t0
     # First run (also fills the jit cache of run_ensemble), then timed warm runs.
-    run = ensemble.run_ensemble(b.params, b.env, b.cfg, n, key=0, chunk_size=chunk)
+    run = ensemble.run_ensemble(b.params, b.env, b.cfg, n, key=0, chunk_size=chunk_arg)
     times = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        run = ensemble.run_ensemble(b.params, b.env, b.cfg, n, key=0, chunk_size=chunk)
+        run = ensemble.run_ensemble(b.params, b.env, b.cfg, n, key=0, chunk_size=chunk_arg)
         times.append(time.perf_counter() - t0)
     warm = min(times)
     r = run.results
@@ -83,6 +90,7 @@ def _one(mode: str, n: int, chunk: int, dt: float, repeats: int) -> dict:
         "mean_flight_time_s": round(float(np.mean(r.flight_time_s)), 1),
         "fraction_landed": float(np.mean(r.landed)),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+        "load_average": round(os.getloadavg()[0], 2),
         "devices": jax.device_count(),
         "backend": jax.default_backend(),
     }
@@ -103,15 +111,13 @@ def main() -> int:
     dts = {"standard": 60.0, "physics": 10.0}
     sizes = [1, 1000, 10_000] + ([] if args.quick else [100_000])
     cases = [
-        (m, n, min(n, 100_000), dts[m], 3 if n <= 10_000 else 1)
-        for m in ("standard", "physics")
-        for n in sizes
+        (m, n, 0, dts[m], 3 if n <= 10_000 else 1) for m in ("standard", "physics") for n in sizes
     ]
     if not args.quick:
-        cases.append(("standard", 1_000_000, 100_000, dts["standard"], 1))
+        cases.append(("standard", 1_000_000, 0, dts["standard"], 1))
     rows = []
     header = f"{'mode':9s} {'N':>8s} {'chunk':>7s} {'dt':>4s} {'compile s':>9s} {'warm s':>8s}"
-    header += f" {'us/member':>10s} {'Msteps/s':>9s} {'RSS MB':>8s}"
+    header += f" {'us/member':>10s} {'Msteps/s':>9s} {'RSS MB':>8s} {'load':>5s}"
     print(header)
     for mode, n, chunk, dt, rep in cases:
         cmd = [sys.executable, __file__, "--one", mode, str(n), str(chunk), str(dt), str(rep)]
@@ -124,7 +130,8 @@ def main() -> int:
         print(
             f"{mode:9s} {n:8d} {row['chunk']:7d} {dt:4.0f} {row['compile_s']:9.2f}"
             f" {row['warm_s']:8.3f} {row['per_member_us']:10.1f}"
-            f" {row['member_steps_per_s'] / 1e6:9.2f} {row['peak_rss_mb']:8.0f}",
+            f" {row['member_steps_per_s'] / 1e6:9.2f} {row['peak_rss_mb']:8.0f}"
+            f" {row['load_average']:5.1f}",
             flush=True,
         )
     OUT.parent.mkdir(parents=True, exist_ok=True)

@@ -10,14 +10,17 @@ Tawhiri's landing, habjax's, and the distance between them, in two settings:
 * ``default``: habjax's defaults (WGS84 ellipsoid, US76 density). The difference is then
   dominated by the Earth model (0.2-0.3 % of the range).
 
-Also times both: Tawhiri per trajectory (median of repeats) and habjax per trajectory in
-an ensemble of 10^4 members (warm, compile excluded) in the same run.
+Also times both, interleaved in the same run (three rounds, the best of each): Tawhiri
+per trajectory (its median over the launches, each the best of 5 repeats) and habjax
+per trajectory in an ensemble of ``--members`` members (default 10^5, issue 12's size;
+warm, compile excluded, the library's default chunk size).
 Writes ``benchmarks/results/vs_tawhiri.json``. Needs Tawhiri (see tawhiri_reference.py).
 """
 
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from pathlib import Path
@@ -89,24 +92,38 @@ def compare(launches=tr.EXAMPLE_LAUNCHES, dt_s: float = 60.0, wind=None) -> list
     return rows
 
 
-def time_habjax_ensemble(n: int = 10_000, dt_s: float = 60.0, wind=None) -> dict:
-    """Warm wall time of an n-member constant-rate ensemble (compile excluded)."""
+def _habjax_ensemble(n: int, dt_s: float, wind) -> tuple[dict, object]:
+    """A warm n-member constant-rate ensemble's timing function (compiled here)."""
     import habjax
-    from habjax.winds.cusf_dat import read_cusf_dat
 
-    wind = read_cusf_dat(DATA) if wind is None else wind
     la = habjax.Launch(38.0, -77.0, 0.0, "2026-05-01T18:00:00Z")
     b = habjax.build(la, habjax.Flight(ground_altitude_m=0.0), wind, dt_s=dt_s, wind_error=True)
-    habjax.run_ensemble(b.params, b.env, b.cfg, n, key=0, chunk_size=n)  # compile
-    best = np.inf
-    for _ in range(3):
+    run = lambda: habjax.run_ensemble(b.params, b.env, b.cfg, n, key=0)
+    t0 = time.perf_counter()
+    chunk = run().chunk_size
+    return {"members": n, "chunk": chunk, "dt_s": dt_s, "first_s": time.perf_counter() - t0}, run
+
+
+def time_interleaved(n: int, wind, rounds: int = 3, dt_s: float = 60.0) -> tuple[float, dict]:
+    """Tawhiri's per-trajectory time and habjax's ensemble timing, alternated."""
+    info, run = _habjax_ensemble(n, dt_s, wind)
+    dat = tr.convert_dat_to_tawhiri(DATA)
+    tw, best = np.inf, np.inf
+    for _ in range(rounds):
+        runs = tr.run_tawhiri(tr.EXAMPLE_LAUNCHES, dat, repeats=5)
+        tw = min(tw, float(np.median([min(r.wall_times_s) for r in runs])))
         t0 = time.perf_counter()
-        habjax.run_ensemble(b.params, b.env, b.cfg, n, key=0, chunk_size=n)
+        run()
         best = min(best, time.perf_counter() - t0)
-    return {"members": n, "dt_s": dt_s, "warm_s": best, "per_trajectory_s": best / n}
+    return tw, info | {"warm_s": best, "per_trajectory_s": best / n}
 
 
 def main() -> int:
+    import argparse
+
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--members", type=int, default=100_000, help="habjax ensemble size")
+    args = ap.parse_args()
     if not DATA.exists():
         print(f"shared data not found: {DATA}", file=sys.stderr)
         return 2
@@ -126,20 +143,22 @@ def main() -> int:
             f"{r['tawhiri']['latitude']:10.4f} {r['tawhiri']['longitude']:10.4f} "
             f"{r['compat']['distance_m']:9.0f} {r['default']['distance_m']:9.0f}"
         )
-    tw = float(np.median([r["tawhiri"]["wall_time_s"] for r in rows]))
-    ens = time_habjax_ensemble(wind=wind)
+    tw, ens = time_interleaved(args.members, wind)
     speedup = tw / ens["per_trajectory_s"]
-    print(f"Tawhiri: {tw * 1e3:.3f} ms per trajectory (median)")
+    print(f"Tawhiri: {tw * 1e3:.3f} ms per trajectory (median of the launches)")
     print(
         f"habjax:  {ens['per_trajectory_s'] * 1e6:.1f} us per trajectory in a"
-        f" {ens['members']}-member ensemble ({ens['warm_s']:.3f} s warm): {speedup:.1f}x"
+        f" {ens['members']}-member ensemble (chunks of {ens['chunk']}, {ens['warm_s']:.3f} s"
+        f" warm): {speedup:.1f}x"
     )
+    print(f"load average {os.getloadavg()[0]:.1f}")
     summary = {
         "max_distance_compat_m": max(r["compat"]["distance_m"] for r in rows),
         "max_distance_default_m": max(r["default"]["distance_m"] for r in rows),
         "tawhiri_per_trajectory_s": tw,
         "habjax_ensemble": ens,
         "speedup_per_trajectory": speedup,
+        "load_average": os.getloadavg()[0],
     }
     OUT.parent.mkdir(parents=True, exist_ok=True)
     tmp = OUT.with_suffix(".tmp")

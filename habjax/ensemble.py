@@ -41,7 +41,14 @@ from habjax.state import Config, Env, FlightResult, Params
 from habjax.uncertainty import Uncertainty
 from habjax.vehicle import FloatRates, Rates, Vehicle
 
-__all__ = ["Uncertainty", "sample_member", "run_ensemble", "EnsembleRun"]
+__all__ = [
+    "Uncertainty",
+    "sample_member",
+    "run_ensemble",
+    "EnsembleRun",
+    "chunk_size_for",
+    "AUTO_CHUNK_MEMBERS",
+]
 
 
 MAX_BURST_ALT_M = float(INPUTS["burst_altitude"].hi or 60000.0)  # members burst no higher
@@ -135,6 +142,24 @@ def sample_member(
     )
 
 
+AUTO_CHUNK_MEMBERS = 10_000  # members per compiled call when none is asked for
+
+
+def chunk_size_for(n_members: int) -> int:
+    """Members per compiled call for an ensemble of ``n_members`` (no size asked for).
+
+    All members in one call up to :data:`AUTO_CHUNK_MEMBERS`, else chunks of that size.
+    Measured on 2 CPU cores (10^5 constant-rate members, ``benchmarks/PROFILE.md``):
+    chunks of 10^4 take 0.55x the time of chunks of 10^3 and a third of that of one
+    chunk of 10^5 (the chunk's arrays leave the caches, and a chunk runs until its slowest member
+    has landed); 10^5 members still show ten progress steps, and memory is that of one
+    chunk (10^6 members well under 2 GB).
+    """
+    if n_members < 1:
+        raise InputError("members", n_members, ">= 1", f"must be >= 1, got {n_members}")
+    return min(n_members, AUTO_CHUNK_MEMBERS)
+
+
 @dataclass
 class EnsembleRun:
     """Host-side (NumPy) per-member results of :func:`run_ensemble`."""
@@ -172,7 +197,7 @@ def run_ensemble(
     *,
     key: jax.Array | int = 0,
     uncertainty: Uncertainty | None = None,
-    chunk_size: int = 10_000,
+    chunk_size: int | None = None,
     devices: Sequence[jax.Device] | None = None,
     progress: Callable[[int, int], None] | None = None,
     host_index: int = 0,
@@ -187,9 +212,9 @@ def run_ensemble(
         n_members: ensemble size N (any size: 10^6 runs in chunks).
         key: PRNG key or integer seed; member i uses ``fold_in(key, i)``.
         uncertainty: sigmas (default :class:`Uncertainty()`).
-        chunk_size: members per compiled call (ensembles smaller than that use the next
-            power of two; rounded up to a multiple of the device count); the last chunk
-            is padded and the padding discarded.
+        chunk_size: members per compiled call (None: :func:`chunk_size_for`; ensembles
+            smaller than that use the next power of two; rounded up to a multiple of the
+            device count); the last chunk is padded and the padding discarded.
         devices: devices to shard each chunk over (default: ``jax.local_devices()``).
         progress: called as ``progress(members_done, n_members)`` after each chunk.
         host_index, host_count: multi-host split of the chunks (see module docstring).
@@ -201,6 +226,8 @@ def run_ensemble(
     """
     if n_members < 1:
         raise InputError("members", n_members, ">= 1", f"must be >= 1, got {n_members}")
+    if chunk_size is None:
+        chunk_size = chunk_size_for(n_members)
     if chunk_size < 1:
         raise InputError("chunk_size", chunk_size, ">= 1", f"must be >= 1, got {chunk_size}")
     unc = Uncertainty() if uncertainty is None else uncertainty

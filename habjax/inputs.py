@@ -287,8 +287,9 @@ _TABLE: tuple[Input, ...] = (
           group=_ENS, metavar="N"),
     Input("seed", "", "random seed", kind="int", default=0, lo=0, hi=2**63 - 1,
           owner="run", api=True, group=_ENS, metavar="S"),
-    Input("chunk_size", "", "members per compiled call (progress per chunk)", kind="int",
-          default=1000, lo=1, hi=10_000_000, owner="run", group=_ENS, metavar="N"),
+    Input("chunk_size", "", "members per compiled call (progress per chunk; default: "
+          "all members up to 10000, else 10000 per call)", kind="int", lo=1,
+          hi=10_000_000, owner="run", group=_ENS, metavar="N"),
     # --- output ---------------------------------------------------------------------
     Input("format", "", "output format (default: from the --out suffix, else json); "
           "tawhiri-json is Tawhiri's /api/v1/ response", kind="choice", choices=_formats,

@@ -316,7 +316,7 @@ def predict_ensemble(
     seed: int = 0,
     uncertainty: Uncertainty | None = None,
     dt_s: float | None = None,
-    chunk_size: int = 10_000,
+    chunk_size: int | None = None,
     progress: Callable[[int, int], None] | None = None,
     max_flight_time_s: float | None = None,
     terrain: Any = None,

@@ -23,6 +23,7 @@ import math
 import jax.numpy as jnp
 import numpy as np
 from jax import Array, lax
+from jax.typing import DTypeLike
 
 __all__ = ["threefry2x32", "step_normals"]
 
@@ -50,7 +51,7 @@ def threefry2x32(k0: Array, k1: Array, x0: Array, x1: Array) -> tuple[Array, Arr
     return x0, x1
 
 
-def step_normals(key: Array, step: Array, n: int, dtype: object, stream: int = 0) -> Array:
+def step_normals(key: Array, step: Array, n: int, dtype: DTypeLike, stream: int = 0) -> Array:
     """``n`` standard-normal numbers (shape ``(n,)``, ``dtype``) of step ``step``.
 
     ``key``: the member's uint32[2] key; ``step``: the int32 step counter; ``stream``

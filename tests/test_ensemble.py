@@ -14,7 +14,7 @@ from conftest import REPO_ROOT
 
 import habjax
 from habjax.dispersion import dispersion
-from habjax.ensemble import Uncertainty, run_ensemble
+from habjax.ensemble import AUTO_CHUNK_MEMBERS, Uncertainty, chunk_size_for, run_ensemble
 from habjax.geodesy import to_latlon, to_local_m
 from habjax.prediction import Flight, Launch, build
 from habjax.winds.analytic import SeedProfileWind
@@ -58,6 +58,29 @@ def test_progress_callback(built):
         progress=lambda done, total: seen.append((done, total)),
     )
     assert seen == [(8, 20), (16, 20), (20, 20)]
+
+
+def test_chunk_size_chosen_from_the_ensemble_size(built, monkeypatch):
+    assert [chunk_size_for(n) for n in (1, 999, 10_000)] == [1, 999, 10_000]
+    assert chunk_size_for(100_000) == chunk_size_for(10**6) == AUTO_CHUNK_MEMBERS == 10_000
+    with pytest.raises(habjax.inputs.InputError, match="members"):
+        chunk_size_for(0)
+    # no size asked for: run_ensemble takes chunk_size_for's (here made small), progress
+    # after each chunk, the same members as one call
+    import habjax.ensemble as ens
+
+    monkeypatch.setattr(ens, "AUTO_CHUNK_MEMBERS", 8)
+    b, seen = built, []
+    r = run_ensemble(b.params, b.env, b.cfg, 20, key=0, progress=lambda d, t: seen.append(d))
+    assert (r.chunk_size, r.n_chunks, seen) == (8, 3, [8, 16, 20])
+    one = run_ensemble(b.params, b.env, b.cfg, 20, key=0, chunk_size=20)
+    np.testing.assert_array_equal(r.results.land_lon_deg, one.results.land_lon_deg)
+    # the CLI asks for none by default
+    from habjax.cli import build_parser
+
+    argv = ["predict", "--launch-latitude", "52", "--launch-longitude", "0", "--members", "5"]
+    args = build_parser().parse_args(argv)
+    assert args.chunk_size is None
 
 
 def test_no_uncertainty_gives_the_deterministic_flight(built):
