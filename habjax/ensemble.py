@@ -35,6 +35,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
+from habjax.aot import aot_jit
 from habjax.inputs import INPUTS, InputError
 from habjax.integrate import simulate
 from habjax.state import Config, Env, FlightResult, Params
@@ -172,8 +173,7 @@ class EnsembleRun:
     n_devices: int
 
 
-@eqx.filter_jit
-def _chunk(
+def _chunk_fn(
     nominal: Params,
     unc_arr: dict[str, jax.Array],
     key: jax.Array,
@@ -187,6 +187,13 @@ def _chunk(
         return simulate(sample_member(nominal, unc_arr, key, i, n_forecast, prior), env, cfg)
 
     return jax.vmap(one)(indices)
+
+
+#: One chunk of members, compiled; on one device also kept compiled across processes
+#: (:mod:`habjax.aot`: a warm run neither traces nor lowers it). Sharded over several
+#: devices it is the plain ``filter_jit`` (the kept program's key holds no sharding).
+_chunk = eqx.filter_jit(_chunk_fn)
+_chunk_kept = aot_jit(_chunk_fn)
 
 
 def run_ensemble(
@@ -254,7 +261,8 @@ def run_ensemble(
             continue
         idx = np.arange(c * chunk, (c + 1) * chunk, dtype=np.int32)
         idx_dev = jax.device_put(idx, sharding) if sharding is not None else jnp.asarray(idx)
-        res = _chunk(nominal, unc_arr, key, idx_dev, env, cfg, n_forecast, prior)
+        run = _chunk_kept if sharding is None else _chunk
+        res = run(nominal, unc_arr, key, idx_dev, env, cfg, n_forecast, prior)
         res = jax.tree.map(np.asarray, res)
         keep = min(chunk, n_members - c * chunk)
         parts.append(jax.tree.map(lambda a, k=keep: a[:k], res))

@@ -215,6 +215,33 @@ def test_kept_program_is_bitwise_a_fresh_trace_and_is_keyed_on_code_and_config(
     assert third.stats == {"compiled": 1, "loaded": 0, "stored": 1}
 
 
+def test_ensemble_chunk_is_kept_and_gives_the_same_members(
+    tmp_path: Path, monkeypatch: object
+) -> None:
+    """The ensemble's chunk program is kept across processes too: a second run (a new
+    process's view: nothing in memory) loads it instead of tracing, and every member's
+    landing is bitwise that of the first run."""
+    import numpy as np
+
+    import habjax
+    from habjax import aot, cache, ensemble
+    from habjax.build_flight import build
+
+    monkeypatch.setattr(cache, "_aot_dir", tmp_path)  # type: ignore[attr-defined]
+    monkeypatch.delenv(cache.NO_COMPILE_CACHE_ENV, raising=False)  # type: ignore[attr-defined]
+    b = build(habjax.Launch(52.2, 0.1), habjax.Flight())
+    runs = []
+    for _ in range(2):
+        kept = aot.aot_jit(ensemble._chunk_fn)
+        monkeypatch.setattr(ensemble, "_chunk_kept", kept)  # type: ignore[attr-defined]
+        res = ensemble.run_ensemble(b.params, b.env, b.cfg, 64, key=3).results
+        runs.append((kept.stats, res))
+    assert runs[0][0] == {"compiled": 1, "loaded": 0, "stored": 1}
+    assert runs[1][0] == {"compiled": 0, "loaded": 1, "stored": 0}
+    for name in ("land_lat_deg", "land_lon_deg", "flight_time_s"):
+        assert np.array_equal(getattr(runs[0][1], name), getattr(runs[1][1], name))
+
+
 def test_code_digest_covers_every_source_file(tmp_path: Path) -> None:
     from habjax.aot import code_digest
 
