@@ -59,10 +59,10 @@ def _vehicle() -> learned.LearnedVehicle:
 def test_file_drag_names_are_the_fit_s() -> None:
     """The file's drag names are the labels of the fitted leaves of each law's class
     (what habjax.fit reports), in the law's field order."""
-    from habjax.fit import problem
+    from habjax.fit import shooting
 
-    assert learned.DRAG_NAMES == {"constant": ("cd",), "crisis": problem.CRISIS_NAMES}
-    assert problem.CRISIS_NAMES == tuple(f.name for f in dataclasses.fields(drag.CrisisCd))
+    assert learned.DRAG_NAMES == {"constant": ("cd",), "crisis": shooting.CRISIS_NAMES}
+    assert shooting.CRISIS_NAMES == tuple(f.name for f in dataclasses.fields(drag.CrisisCd))
     assert learned.DRAG_LOG == {"constant": (True,), "crisis": (True, True, False, True)}
 
 

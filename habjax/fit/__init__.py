@@ -5,9 +5,10 @@ The package, one idea per module:
 * :mod:`habjax.fit.data`: a flight prepared for fitting (track, launch facts, phases)
   and the loaders;
 * :mod:`habjax.fit.segments`: the fit's settings and the multiple-shooting segments;
+* :mod:`habjax.fit.shooting`: the segments flown (engine runs from observed states,
+  vmapped) and the vehicle the fit's values make;
 * :mod:`habjax.fit.problem`: the parameters (leaves of the engine's vehicle, selected
-  by the models' ``fit_bounds`` and split off by ``eqx.partition``), the
-  segments flown by the engine's own loop (:func:`habjax.integrate.run_steps`), the
+  by the models' ``fit_bounds`` and split off by ``eqx.partition``) and the
   robust loss (see its docstring for the method);
 * :mod:`habjax.fit.optimise`: L-BFGS-B on the jitted value-and-grad, the Laplace
   uncertainty, :class:`FitResult`;
@@ -31,21 +32,7 @@ from habjax.fit.data import (
     read_launch_facts,
 )
 from habjax.fit.optimise import FitResult, fit_flights
-from habjax.fit.problem import (
-    CDA_ALTITUDE_SCALE_M,
-    CRISIS_NAMES,
-    FitProblem,
-    ascent_law,
-    base_params,
-    burst_diameter_at,
-    fit_spec,
-    fitted_vehicle,
-    huber,
-    parachute_cda_at,
-    segment_start,
-    simulate_segments,
-    steady_vz,
-)
+from habjax.fit.problem import FitProblem, fit_spec, huber
 from habjax.fit.report import (
     REFERENCE_CDS,
     effective_constant_cd,
@@ -56,6 +43,18 @@ from habjax.fit.report import (
     steady_ascent_time_s,
 )
 from habjax.fit.segments import CD_MODELS, CDA_MODELS, FitSettings, Segments, build_segments
+from habjax.fit.shooting import (
+    CDA_ALTITUDE_SCALE_M,
+    CRISIS_NAMES,
+    ascent_law,
+    base_params,
+    burst_diameter_at,
+    fitted_vehicle,
+    parachute_cda_at,
+    segment_start,
+    simulate_segments,
+    steady_vz,
+)
 
 __all__ = [
     "CD_MODELS",

@@ -19,13 +19,9 @@ from scipy import optimize
 from habjax import balloon as bmod
 from habjax.atmosphere import G0_M_S2
 from habjax.fit.data import FlightData
-from habjax.fit.problem import (
-    _SEGMENT_BUCKET,
-    FitProblem,
-    _residual_jacobian,
-    burst_diameter_at,
-)
+from habjax.fit.problem import _SEGMENT_BUCKET, FitProblem, _residual_jacobian
 from habjax.fit.segments import FitSettings, build_segments
+from habjax.fit.shooting import burst_diameter_at
 from habjax.parachute import SEA_LEVEL_DENSITY_KG_M3
 from habjax.state import ASCENT, DESCENT
 from habjax.vehicle import FreeBalloon

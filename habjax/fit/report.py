@@ -14,7 +14,8 @@ from habjax import drag, parachute
 from habjax.atmosphere import G0_M_S2, gravity, standard_atmosphere
 from habjax.drag import FitBound
 from habjax.fit.data import _GAS
-from habjax.fit.problem import FitProblem, ascent_law, law_class
+from habjax.fit.problem import FitProblem
+from habjax.fit.shooting import ascent_law, law_class
 from habjax.state import ASCENT, DESCENT
 
 if TYPE_CHECKING:
