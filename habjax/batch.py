@@ -49,7 +49,7 @@ from typing import Any
 import numpy as np
 
 from habjax.ensemble import Uncertainty
-from habjax.inputs import CSV_COLUMNS, INPUTS, InputError, iso, parse_time
+from habjax.inputs import CSV_COLUMNS, INPUTS, ROW_COLUMNS, InputError, iso, parse_time
 from habjax.io.files import (
     atomic_write,
     check_input_path,
@@ -127,11 +127,14 @@ _SITES = "a CSV of sites with latitude and longitude columns"
 
 @dataclass(frozen=True)
 class BatchItem:
-    """One launch of a batch."""
+    """One launch of a batch. ``vehicle``: this row's learned vehicle
+    (:class:`~habjax.learned.LearnedVehicle`, the sites CSV's ``vehicle`` column); None
+    flies the run's (``run_batch(vehicle=...)``, or none)."""
 
     name: str
     launch: Launch
     flight: Flight
+    vehicle: Any = None
 
     @property
     def time_posix_s(self) -> float:
@@ -196,12 +199,15 @@ def plan_site(
     times_posix_s: Iterable[float],
     flight: Flight,
     phase: str = "launch",
+    vehicle: Any = None,
 ) -> list[BatchItem]:
     """One site at each launch time. ``phase``: where the flight starts (``launch`` from
     the ground, or ``ascent``, ``float``, ``descent`` in the air at ``altitude_m``, up
-    to 60 km: :class:`~habjax.prediction.Launch`)."""
+    to 60 km: :class:`~habjax.prediction.Launch`); ``vehicle``: :attr:`BatchItem.vehicle`."""
     return [
-        BatchItem(name, Launch(latitude_deg, longitude_deg, altitude_m, float(t), phase), flight)
+        BatchItem(
+            name, Launch(latitude_deg, longitude_deg, altitude_m, float(t), phase), flight, vehicle
+        )
         for t in times_posix_s
     ]
 
@@ -212,6 +218,23 @@ def _column(fields: Sequence[str], key: str) -> str | None:
         if alias in lower:
             return lower[alias]
     return None
+
+
+def _row_vehicle(text: str, base: Path, loaded: dict[Path, Any]) -> Any:
+    """The learned vehicle a row names: a ``vehicle.json`` path (relative paths from the
+    sites CSV's directory, then from the working directory) or a name (``NAME`` is
+    ``NAME.json`` beside the CSV). Each file is read once per plan."""
+    from habjax.learned_flight import load_vehicle
+
+    given = Path(text).expanduser()
+    candidates = [given] if given.is_absolute() else [base / given, given]
+    if not given.suffix:
+        candidates = [base / f"{text}.json", *candidates]
+    path = next((c for c in candidates if c.is_file()), candidates[0])
+    key = path.resolve()
+    if key not in loaded:
+        loaded[key] = load_vehicle(path)
+    return loaded[key]
 
 
 def plan_csv(
@@ -225,7 +248,10 @@ def plan_csv(
     optional ``launch_phase`` (``launch``, ``ascent``, ``float``, ``descent``: a flight
     already in the air at ``altitude``, up to 60 km; empty: ``phase``); optional per-row
     flight columns: every flight input of :mod:`habjax.inputs` by its name, e.g.
-    ``ascent_rate``, ``burst_altitude``, ``balloon``, ``stop_datetime``). Rows with a
+    ``ascent_rate``, ``burst_altitude``, ``balloon``, ``stop_datetime``; and the run
+    inputs of :data:`~habjax.inputs.ROW_COLUMNS`: ``vehicle``, a learned vehicle file or
+    name (:func:`_row_vehicle`) this row flies instead of the run's, on the physics
+    profile unless the row sets ``profile``). Rows with a
     ``datetime`` launch then; rows without it (or every row, when ``times_posix_s`` is
     given) are crossed with ``times_posix_s``.
     Raises :class:`~habjax.inputs.InputError` naming ``sites``, the line and the problem."""
@@ -245,6 +271,8 @@ def plan_csv(
             f"{p} needs latitude and longitude columns (found {excerpt(fields, 80)})",
         )
     extra = {f.strip().lower(): f for f in fields if f.strip().lower() in CSV_COLUMNS}
+    run_cols = {f.strip().lower(): f for f in fields if f.strip().lower() in ROW_COLUMNS}
+    loaded: dict[Path, Any] = {}
     items: list[BatchItem] = []
     for line, row in enumerate(reader, start=2):
         if not any((v or "").strip() for v in row.values()):
@@ -264,6 +292,10 @@ def plan_csv(
                 if v:
                     inp = INPUTS[key]  # every flight input of the table is a column
                     overrides[CSV_COLUMNS[key]] = float(v) if inp.kind == "float" else v
+            veh_text = (row.get(run_cols["vehicle"]) or "").strip() if run_cols else ""
+            veh = _row_vehicle(veh_text, p.parent, loaded) if veh_text else None
+            if veh is not None and "profile" not in overrides:
+                overrides["profile"] = "physics"  # a learned vehicle flies the physics profile
             fl = dataclasses.replace(flight, **overrides) if overrides else flight
             when = (row.get(cols["datetime"]) or "").strip() if cols["datetime"] else ""
             if times_posix_s is not None:
@@ -272,7 +304,12 @@ def plan_csv(
                 times = [parse_time(when)]
             else:
                 raise ValueError("no launch time: give a datetime column or a time range")
-            items += plan_site(name, lat, lon, alt, times, fl, ph)
+            items += plan_site(name, lat, lon, alt, times, fl, ph, veh)
+        except InputError as exc:
+            if exc.field != "vehicle":
+                raise InputError("sites", str(p), _SITES, f"{p} line {line}: {exc}") from None
+            why = f"{p} line {line}: {exc.problem}"
+            raise InputError("vehicle", exc.value, exc.allowed, why) from None
         except (TypeError, ValueError) as exc:
             raise InputError("sites", str(p), _SITES, f"{p} line {line}: {exc}") from None
         if len(items) > MAX_ITEMS:
@@ -292,6 +329,8 @@ def _vehicle_digest(vehicle: Any) -> str | None:
 
 
 def _fingerprint(item: BatchItem, settings: Mapping[str, Any]) -> str:
+    if item.vehicle is not None:  # the row's own vehicle replaces the run's
+        settings = dict(settings, vehicle=_vehicle_digest(item.vehicle))
     doc = {
         "name": item.name,
         "launch": [
@@ -535,7 +574,7 @@ def _run_locked(
                     uncertainty=unc,
                     dt_s=dt_s,
                     chunk_size=chunk_size,
-                    vehicle=vehicle,
+                    vehicle=vehicle if item.vehicle is None else item.vehicle,
                     **cfg,
                 )
                 row = _row_values(i, item, fp, ens, None)

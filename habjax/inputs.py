@@ -10,7 +10,8 @@ it feeds, and whether ``habjax serve`` accepts it. Everything else is derived:
 * the ``habjax`` command's flags (``--`` + the name with ``-`` for ``_``: see
   :mod:`habjax.cli.args`), their help, metavar, type, choices and defaults;
 * the server's query parsing (:mod:`habjax.server_tawhiri`, Tawhiri's messages);
-* the per-row columns of a batch sites CSV (:data:`CSV_COLUMNS`: every flight input).
+* the per-row columns of a batch sites CSV (:data:`CSV_COLUMNS`: every flight input;
+  :data:`ROW_COLUMNS`: the run inputs a row may set, ``vehicle``).
 
 A bad value raises :class:`InputError` (a ``ValueError``) carrying the input's name, the
 value and what is allowed. The command line shows the flag (``--launch-latitude: 91.0
@@ -41,6 +42,7 @@ __all__ = [
     "InputError",
     "INPUTS",
     "CSV_COLUMNS",
+    "ROW_COLUMNS",
     "inputs_of",
     "check",
     "check_fields",
@@ -105,6 +107,8 @@ class Input:
         label: the name in library messages (default: ``name`` with spaces).
         metavar: the value name shown in the CLI's help (default from the unit).
         group: the ``--help`` section.
+        per_row: a run input that a batch sites CSV row may also set (a column of
+            :data:`ROW_COLUMNS`; flight inputs are columns anyway).
     """
 
     name: str
@@ -123,6 +127,7 @@ class Input:
     label_: str | None = None
     metavar: str | None = None
     group: str = "flight profile"
+    per_row: bool = False
 
     def __post_init__(self) -> None:
         if self.kind not in KINDS:
@@ -261,8 +266,9 @@ _TABLE: tuple[Input, ...] = (
     Input("vehicle", "", "a learned vehicle file (habjax fit writes it; schema "
           "habjax-vehicle/1): the physics profile flies its drag law, fill correction, "
           "parachute CdA and slope and burst diameter, and an ensemble samples their fitted "
-          "distributions (implies --profile physics; the server takes a registered name)",
-          kind="text", owner="run", api=True, group=_PHYS, metavar="FILE"),
+          "distributions (implies --profile physics; the server takes a registered name; "
+          "a batch row's vehicle column overrides it for that row)",
+          kind="text", owner="run", api=True, group=_PHYS, metavar="FILE", per_row=True),
     # --- engine and ensemble --------------------------------------------------------
     Input("winds", "", "GRIB2 / NetCDF file, CUSF .dat directory, sounding (Wyoming CSV, "
           "Iowa JSON, IGRA2) or telemetry log (EOSS, auto_rx, SondeHub); or a forecast: "
@@ -321,6 +327,11 @@ INPUTS: dict[str, Input] = {inp.name: inp for inp in _TABLE}
 CSV_COLUMNS: dict[str, str] = {
     inp.name: inp.field for inp in _TABLE if inp.owner == "flight" and inp.field is not None
 }
+#: Run inputs a batch sites CSV row may set for itself (``vehicle``: a learned vehicle
+#: file, or a name: ``NAME.json`` beside the CSV); rows without one use the run's.
+ROW_COLUMNS: tuple[str, ...] = tuple(
+    inp.name for inp in _TABLE if inp.owner == "run" and inp.per_row
+)
 
 
 def inputs_of(owner: str) -> tuple[Input, ...]:

@@ -292,6 +292,50 @@ def test_batch_with_a_run_wide_vehicle(vehicle_file: Path, tmp_path: Path) -> No
     assert float(row["mean_latitude"]) == pytest.approx(e.dispersion.mean_lat_deg, abs=1e-6)
 
 
+def test_batch_rows_name_their_own_vehicle(vehicle_file: Path, tmp_path: Path, capsys) -> None:
+    """A sites CSV's ``vehicle`` column (a name: ``NAME.json`` beside the CSV; or a file):
+    that row equals ``habjax predict --vehicle FILE`` of the same launch and flight (same
+    members and seed: the same ensemble mean), and names the vehicle; a row without it
+    flies the run's flight (no vehicle, the standard profile here). A missing vehicle is
+    an error naming ``--vehicle`` and the line."""
+    from habjax import batch
+
+    (tmp_path / "rig.json").write_bytes(vehicle_file.read_bytes())
+    sites = tmp_path / "sites.csv"
+    sites.write_text(
+        "name,latitude,longitude,altitude,datetime,vehicle\n"
+        "a,52.2,0.1,50,2026-05-01T18:00:00Z,rig\n"
+        "b,52.2,0.1,50,2026-05-01T18:00:00Z,\n"
+        f"c,52.2,0.1,50,2026-05-01T18:00:00Z,{vehicle_file}\n"
+    )
+    flight_args = ["--balloon=h1200", "--neck-lift=2.6", "--payload-mass=1.3", "--float64"]
+    out = tmp_path / "b.csv"
+    argv = ["batch", f"--sites={sites}", "--members=16", *flight_args, f"--out={out}"]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    rows = {r["name"]: r for r in batch.read_rows(out)}
+    assert all(r["status"] == "ok" for r in rows.values()), rows
+    assert rows["a"]["vehicle"] == "rig.json (fit on EOSS-322, EOSS-326)"
+    assert rows["b"]["vehicle"] == ""
+    pred = tmp_path / "p.json"
+    argv = [*ARGV, f"--vehicle={vehicle_file}", "--members=16", "--float64", f"--out={pred}"]
+    assert cli.main(argv) == 0, capsys.readouterr().err
+    mean = json.loads(pred.read_text())["ensemble"]["dispersion"]["mean"]
+    for name in ("a", "c"):
+        assert float(rows[name]["mean_latitude"]) == pytest.approx(mean["latitude"], abs=1e-6)
+        assert float(rows[name]["mean_longitude"]) == pytest.approx(mean["longitude"], abs=1e-6)
+    # The row without a vehicle is not the vehicle's flight.
+    assert abs(float(rows["b"]["mean_latitude"]) - mean["latitude"]) > 1e-4
+    # A vehicle that is not there: exit 2, the flag and the line named, nothing written.
+    sites.write_text(
+        "name,latitude,longitude,datetime,vehicle\nz,52.2,0.1,2026-05-01T18:00:00Z,nope\n"
+    )
+    out2 = tmp_path / "b2.csv"
+    rc = cli.main(["batch", f"--sites={sites}", "--members=4", *flight_args, f"--out={out2}"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--vehicle:" in err and "line 2" in err and "Traceback" not in err, err
+    assert not out2.exists()
+
+
 def test_server_offers_registered_vehicles_by_name(vehicle_file: Path) -> None:
     """``habjax serve --vehicle rig=FILE`` (create_app(vehicles=...)) on loopback: the
     page's info lists the names, a plan's ``vehicle=rig`` flies it (the Python API's
