@@ -94,6 +94,41 @@ def test_hgt_is_memory_mapped_and_voids_fall_back(dem_dir, jb, gfs_orog):
     assert t.height(lat[1], lon[1]) == pytest.approx(float(gfs_orog.height(lat[1], lon[1])))
 
 
+def test_host_lookups_are_compiled_once(monkeypatch, jb):
+    """``covers``, ``height`` and ``source_names`` (the server's per-request calls) run a
+    compiled program: a second call, with other points and another terrain of the same
+    shape, does not trace the lookup again (before: an eager ``vmap``, traced each call)."""
+    from habjax.terrain import terrain_from_grid
+
+    lat_n, lon_n = jb["lat"][:40], jb["lon"][:50]
+    coarse = terrain_from_grid(lat_n[::13], lon_n[::7], jb["z"][:40:13, :50:7], name="coarse")
+
+    def fine(z: np.ndarray) -> Terrain:
+        return terrain_from_grid(lat_n[5:30], lon_n[5:40], z, name="fine", fallback=coarse)
+
+    traces = []
+    lookup = Terrain._lookup
+
+    def counted(self: Terrain, a: jnp.ndarray, b: jnp.ndarray) -> tuple:
+        traces.append(1)
+        return lookup(self, a, b)
+
+    monkeypatch.setattr(Terrain, "_lookup", counted)
+    lat, lon = np.array([lat_n[10], lat_n[1]]), np.array([lon_n[10], lon_n[1]])
+    first = fine(jb["z"][5:30, 5:40])
+    first.covers(lat, lon), first.height(lat, lon), first.source_names(lat, lon)
+    assert traces  # the first calls traced
+    traces.clear()
+    other = fine(jb["z"][5:30, 5:40] + 100.0)
+    cov = other.covers(lat[::-1], lon[::-1])
+    h = other.height(lat[::-1], lon[::-1])
+    names = other.source_names(lat[::-1], lon[::-1])
+    assert traces == []
+    assert list(cov) == [False, True] and list(names) == ["coarse", "fine"]
+    assert h[1] == pytest.approx(jb["z"][10, 10] + 100.0, abs=1e-3)
+    assert h[0] == pytest.approx(float(coarse.height(lat[1], lon[1])), abs=1e-3)
+
+
 def test_gfs_orog_values(gfs_orog):
     """GFS orog on its 2.5 degree nodes: Tibet high, the ocean at 0, wraps at 0 E."""
     assert gfs_orog.global_lon and gfs_orog.shape == (73, 144)

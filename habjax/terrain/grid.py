@@ -132,14 +132,15 @@ class Terrain(eqx.Module):
         return jnp.where(ok, val, other)
 
     def covers(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> np.ndarray:
-        """Host side: True where this grid itself (not the fallback) gave the height."""
+        """Host side: True where this grid itself (not the fallback) gave the height.
+
+        One compiled program per terrain shape and padded point count
+        (:func:`_covers_points`), so a server's per-request call does not trace."""
         lat, lon = np.broadcast_arrays(
             np.asarray(lat_deg, np.float64), np.asarray(lon_deg, np.float64)
         )
-        ok = jax.vmap(lambda a, b: self._lookup(a, b)[1])(
-            jnp.asarray(lat.ravel()), jnp.asarray(lon.ravel())
-        )
-        return np.asarray(ok).reshape(lat.shape)
+        ok = _host_call(_covers_points, self, lat, lon)
+        return ok.reshape(lat.shape)
 
     def source_names(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> np.ndarray:
         """Host side: the name of the grid of the chain that gave each height."""
@@ -162,7 +163,8 @@ class Terrain(eqx.Module):
         lon = np.asarray(lon_deg, np.float64)
         if not (np.all(np.abs(lat) <= 90.0) and np.all(np.isfinite(lon))):
             raise TerrainError("latitude: must be within -90 to 90 degrees; longitude finite")
-        return np.asarray(self(jnp.asarray(lat), jnp.asarray(lon)), np.float64)
+        lat, lon = np.broadcast_arrays(lat, lon)
+        return _host_call(_height_points, self, lat, lon).astype(np.float64).reshape(lat.shape)
 
     def describe(self) -> str:
         s, w, n, e = self.bounds
@@ -175,6 +177,29 @@ class Terrain(eqx.Module):
         else:
             text += f"; outside: {self.outside_m:g} m"
         return text
+
+
+@eqx.filter_jit
+def _covers_points(terrain: Terrain, lat_deg: Array, lon_deg: Array) -> Array:
+    """``terrain.covers`` on 1-D points, compiled (traced once per shape)."""
+    return jax.vmap(lambda a, b: terrain._lookup(a, b)[1])(lat_deg, lon_deg)
+
+
+@eqx.filter_jit
+def _height_points(terrain: Terrain, lat_deg: Array, lon_deg: Array) -> Array:
+    """``terrain(lat, lon)`` on 1-D points [m], compiled (traced once per shape)."""
+    return terrain(lat_deg, lon_deg)
+
+
+def _host_call(fn: Any, terrain: Terrain, lat: np.ndarray, lon: np.ndarray) -> np.ndarray:
+    """``fn(terrain, lat, lon)`` on the flattened points, padded to a power of two (at
+    least 1) so that a few compiled shapes serve every count; a flat NumPy array back."""
+    n = int(lat.size)
+    size = 1 << max(n - 1, 0).bit_length()
+    pad_lat = np.zeros(size, np.float64)
+    pad_lon = np.zeros(size, np.float64)
+    pad_lat[:n], pad_lon[:n] = lat.ravel(), lon.ravel()
+    return np.asarray(fn(terrain, jnp.asarray(pad_lat), jnp.asarray(pad_lon)))[:n]
 
 
 def terrain_from_grid(
