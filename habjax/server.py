@@ -414,7 +414,10 @@ if _HttpTools is not None:
         """uvicorn's httptools protocol that also closes a connection which has not sent
         a complete request head within ``timeout_keep_alive`` seconds of opening or of
         its last response (uvicorn's own keep-alive timer is cancelled by any byte, and
-        a new connection has none, so idle or slow senders were held forever)."""
+        a new connection has none, so idle or slow senders were held forever), or whose
+        request body stops arriving for that long (a ``Content-Length`` never sent held
+        the connection and its handler forever). The app's own work is not timed here
+        (the request budget is the server's)."""
 
         _head_timer: Any = None
 
@@ -428,7 +431,9 @@ if _HttpTools is not None:
                 self._head_timer = None
 
         def _expire(self) -> None:
-            if not self.transport.is_closing():
+            if self.flow.read_paused:  # uvicorn paused reading: the app is behind, not us
+                self._arm()
+            elif not self.transport.is_closing():
                 self.transport.close()
 
         def connection_made(self, transport: Any) -> None:  # type: ignore[override]
@@ -436,8 +441,16 @@ if _HttpTools is not None:
             self._arm()
 
         def on_headers_complete(self) -> None:
-            self._disarm()
             super().on_headers_complete()
+            self._arm()  # the body, if any, must keep coming
+
+        def on_body(self, body: bytes) -> None:
+            super().on_body(body)
+            self._arm()
+
+        def on_message_complete(self) -> None:
+            self._disarm()
+            super().on_message_complete()
 
         def on_response_complete(self) -> None:
             super().on_response_complete()

@@ -375,11 +375,15 @@ class ServerState:
             )
         lat, lon = req["launch_latitude"], req["launch_longitude"]
         if not d.contains(lat, lon):
+            # Name the coordinate that is outside (issue 9 item 11: lon=-0 blamed the
+            # latitude); the latitude when both are.
+            lat_in = d.lat is None or d.lat[0] - 1e-9 <= lat <= d.lat[1] + 1e-9
+            name = "launch_longitude" if lat_in else "launch_latitude"
             raise request_error(
-                f"Invalid value for parameter 'launch_latitude': launch position ({lat:g}, "
+                f"Invalid value for parameter '{name}': launch position ({lat:g}, "
                 f"{(lon + 180.0) % 360.0 - 180.0:g}) is outside the wind data's domain: "
                 f"{d.text}.",
-                "launch_latitude",
+                name,
             )
         stop = req.get("stop_datetime")
         if stop is not None and d.time is not None and stop > d.time[1]:

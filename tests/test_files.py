@@ -156,8 +156,9 @@ def test_the_cfgrib_index_cache_is_private(tmp_path: Path, monkeypatch):
 
 
 def test_messages_quote_a_short_sanitised_excerpt(tmp_path: Path, capsys):
-    quoted = files.excerpt("a\x00b" * 100)
-    assert quoted == "'" + "a\\x00b" * 13 + "a...'"  # 40 characters, NUL escaped
+    quoted = files.excerpt("a\x1bb" * 100)
+    assert quoted == "'" + "a\\x1bb" * 13 + "a...'"  # 40 characters, ESC escaped
+    assert files.excerpt(b"VAR=secret\x00B=2") == "(binary data, not quoted)"
     env = tmp_path / "environ"  # what /proc/self/environ looks like: one NUL-joined line
     env.write_bytes(b"\x00".join(f"VAR{i}=value{i}".encode() for i in range(200)) + b"SECRET=tail")
     argv = ["predict", "--launch-latitude", "52", "--launch-longitude", "0"]
@@ -166,7 +167,20 @@ def test_messages_quote_a_short_sanitised_excerpt(tmp_path: Path, capsys):
     assert rc == 2 and err.startswith("habjax predict: error: --winds:")
     assert len(err) <= files.MESSAGE_CHARS + 60 and "\x00" not in err
     assert "SECRET" not in err and err.count("\n") == 1
-    assert "VAR9=" not in err  # the file is quoted by a short excerpt, not whole
+    assert "VAR0=" not in err and "value0" not in err  # binary content is never quoted
+    # The real one (issue 9 item 3): not one variable of this process's environment.
+    os.environ["HABJAX_TEST_SECRET"] = "s3cr3t-value"
+    try:
+        for cmd in (["--winds", "/proc/self/environ"], ["--vehicle", "/proc/self/environ"]):
+            rc = cli.main([*argv, "--launch-datetime", "2026-05-01T00:00Z", *cmd])
+            err = capsys.readouterr().err
+            assert rc == 2 and err.startswith(f"habjax predict: error: {cmd[0]}:"), err
+            assert not any(f"{k}={v}"[:12] in err for k, v in os.environ.items()), err
+        rc = cli.main(["batch", "--sites", "/proc/self/environ", "--out", str(tmp_path / "o")])
+        err = capsys.readouterr().err
+        assert rc == 2 and "--sites:" in err and "s3cr3t" not in err and "PATH=" not in err
+    finally:
+        del os.environ["HABJAX_TEST_SECRET"]
 
 
 def test_output_lock_refuses_a_second_writer_and_dies_with_its_process(tmp_path: Path):

@@ -74,10 +74,11 @@ def test_batch_checkpoint_must_be_finite(tmp_path, capsys):
 def test_flags_the_profile_does_not_read_are_warned_about(tmp_path, capsys):
     out = tmp_path / "p.csv"
     argv = ["predict", *LAUNCH, *WHEN, "--neck-lift", "2.0", "--float-altitude", "20000"]
+    argv += ["--turbulence", "--coriolis", "--balloon", "k1000"]
     assert cli.main([*argv, "--out", str(out)]) == 0
     err = capsys.readouterr().err
-    assert "warning: --neck-lift is not used by --profile standard; ignored" in err
-    assert "warning: --float-altitude is not used by --profile standard; ignored" in err
+    for name in ("--neck-lift", "--float-altitude", "--turbulence", "--coriolis", "--balloon"):
+        assert f"warning: {name} is not used by --profile standard; ignored" in err, name
 
 
 SERVER_QUERY = {

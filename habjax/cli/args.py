@@ -319,9 +319,12 @@ def flight_from_args(args: argparse.Namespace) -> Any:
     if args.profile is None:  # a learned vehicle flies the physics profile
         args.profile = "physics" if getattr(args, "vehicle", None) else INPUTS["profile"].default
     given = {inp.name: getattr(args, inp.name, None) for inp in inputs_of("flight")}
-    for name in ignored_inputs(args.profile, given):
+    ignored = [flag(name) for name in ignored_inputs(args.profile, given)]
+    if args.profile != "physics":  # the physics step's forces (motion.physics_motion)
+        ignored += [f"--{k}" for k in ("turbulence", "coriolis") if getattr(args, k, False)]
+    for name in ignored:
         warnings.warn(
-            f"{flag(name)} is not used by --profile {args.profile}; ignored",
+            f"{name} is not used by --profile {args.profile}; ignored",
             UserWarning,
             stacklevel=2,
         )

@@ -79,7 +79,8 @@ def _clean(text: str) -> str:
 def excerpt(value: object, limit: int = EXCERPT_CHARS) -> str:
     """A short, printable, quoted excerpt of ``value`` for an error message: at most
     ``limit`` characters of its text (``...`` marks a cut), control and format
-    characters escaped (``\\x00``), bytes decoded as UTF-8 with replacement, a list or
+    characters escaped (``\\x1b``); text with a NUL byte is binary (``/proc/self/environ``
+    is NUL-joined) and is not quoted at all; bytes decoded as UTF-8 with replacement, a list or
     tuple (of column names, say) joined with commas."""
     if isinstance(value, list | tuple):
         value = ", ".join(str(v) for v in value)
@@ -87,6 +88,8 @@ def excerpt(value: object, limit: int = EXCERPT_CHARS) -> str:
         text = bytes(value[: 4 * limit]).decode("utf-8", errors="replace")
     else:
         text = str(value)
+    if "\x00" in text:  # binary (/proc/self/environ is NUL-joined): nothing quoted
+        return "(binary data, not quoted)"
     cut = len(text) > limit
     text = _clean(text[:limit])
     return "'" + text.replace("'", "\\'") + ("...'" if cut else "'")
