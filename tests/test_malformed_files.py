@@ -186,3 +186,123 @@ def test_sites_and_metadata_csvs(tmp_path: Path):
         outcome = run_reader(read_eoss_metadata, path)
         if kind in ALWAYS_REFUSED:
             assert outcome.startswith("refused"), (kind, outcome)
+
+
+# --- the readers whose valid files are made here (from the real data) -------------------
+
+
+def _telemetry_sources(tmp: Path) -> dict[str, Path]:
+    """The EOSS flight rewritten as SondeHub JSON, an auto_rx log and a generic CSV
+    (tests/test_fit_logs.py's writers: the formats' real layouts)."""
+    from test_fit_logs import write_autorx, write_generic, write_sondehub
+
+    tel = read_telemetry(require_path(SOURCES["flight.csv"]))
+    return {
+        "sondehub.json": write_sondehub(tel, tmp / "sondehub.json"),
+        "U1440085_sonde.log": write_autorx(tel, tmp / "U1440085_sonde.log"),
+        "generic.csv": write_generic(tel, tmp / "generic.csv"),
+    }
+
+
+def _era5_netcdf(tmp: Path) -> Path:
+    from test_wind_readers import _era5_like, _grib_dataset
+
+    ds = _grib_dataset(require_path(SOURCES["gfs.grib2"]))
+    path = tmp / "era5.nc"
+    _era5_like(ds, [ds.valid_time.values]).to_netcdf(path)
+    return path
+
+
+def _dems(tmp: Path) -> dict[str, Path]:
+    from dem_files import jacksboro, write_geotiff, write_hgt, write_netcdf
+
+    dem = jacksboro()
+    return {
+        "hgt": write_hgt(tmp, dem),
+        "dem.tif": write_geotiff(tmp / "dem.tif", dem),
+        "dem.nc": write_netcdf(tmp / "dem.nc", dem),
+    }
+
+
+def _terrain(path: Path) -> object:
+    from habjax.terrain.load import load_terrain
+
+    t = load_terrain(path)
+    heights = np.asarray(t.height_m) if hasattr(t, "height_m") else None
+    if heights is not None:
+        assert np.all(np.isfinite(heights[~np.isnan(heights)]))
+    return t
+
+
+def _vehicle_file(tmp: Path) -> Path:
+    from test_learned import _vehicle
+
+    from habjax.learned import write_vehicle
+
+    return write_vehicle(_vehicle(), tmp / "vehicle.json")
+
+
+def _facts_files(tmp: Path) -> dict[str, Path]:
+    log = require_path(SOURCES["flight.csv"])
+    row = {"log": str(log), "balloon": "k1500", "neck_lift_kg": 2.0, "payload_mass_kg": 1.5}
+    csv_path = tmp / "facts.csv"
+    csv_path.write_text(",".join(row) + "\n" + ",".join(str(v) for v in row.values()) + "\n")
+    toml_path = tmp / "facts.toml"
+    toml_path.write_text(
+        "[[flight]]\n" + "".join(f"{k} = {v!r}\n".replace("'", '"') for k, v in row.items())
+    )
+    return {"facts.csv": csv_path, "facts.toml": toml_path}
+
+
+def _corpus(tmp: Path, name: str, src: Path, reader: Callable[[Path], object]) -> dict:
+    assert run_reader(reader, src) == "loaded", name  # the undamaged file is fine
+    outcomes = {}
+    for kind, path in damaged(tmp / f"bad-{name}", name, src.read_bytes()).items():
+        outcomes[kind] = run_reader(reader, path)
+        if kind in ALWAYS_REFUSED:
+            assert outcomes[kind].startswith("refused"), (name, kind, outcomes[kind])
+    assert "fifo" in outcomes["fifo"].lower(), (name, outcomes["fifo"])
+    assert "loop" in outcomes["symlink_loop"], (name, outcomes["symlink_loop"])
+    return outcomes
+
+
+def test_every_telemetry_format_refuses_malformed_files(tmp_path: Path):
+    for name, src in _telemetry_sources(tmp_path).items():
+        _corpus(tmp_path, name, src, read_telemetry)
+
+
+def test_netcdf_winds_refuse_malformed_files(tmp_path: Path):
+    _corpus(tmp_path, "era5.nc", _era5_netcdf(tmp_path), load_winds)
+
+
+def test_dem_readers_refuse_malformed_files(tmp_path: Path):
+    (tmp_path / "src").mkdir()
+    for name, src in _dems(tmp_path / "src").items():
+        _corpus(tmp_path, src.name if name == "hgt" else name, src, _terrain)
+
+
+def test_vehicle_and_facts_files_refuse_malformed_files(tmp_path: Path):
+    from habjax.fit.data import read_launch_facts
+    from habjax.learned_flight import load_vehicle
+
+    _corpus(tmp_path, "vehicle.json", _vehicle_file(tmp_path), load_vehicle)
+    for name, src in _facts_files(tmp_path).items():
+        _corpus(tmp_path, name, src, read_launch_facts)
+
+
+def test_cusf_dat_special_files(tmp_path: Path):
+    """A symlink loop or a directory in place of one ``gfs_*.dat`` file of the cache."""
+    gfs = require_path(WINDS / "gfs-2026050118z")
+    names = sorted(p.name for p in gfs.glob("gfs_*.dat"))
+    for kind in ("loop", "directory"):
+        d = tmp_path / kind
+        d.mkdir()
+        for n in names[1:]:
+            (d / n).symlink_to(gfs / n)
+        shutil.copy(gfs / "dataset.txt", d / "dataset.txt")
+        bad = d / names[0]
+        bad.symlink_to(bad) if kind == "loop" else bad.mkdir()
+        outcome = run_reader(load_winds, d)
+        assert outcome.startswith("refused") or outcome == "loaded", (kind, outcome)
+        if outcome.startswith("refused"):
+            assert names[0] in outcome, (kind, outcome)

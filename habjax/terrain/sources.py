@@ -24,6 +24,7 @@ from typing import Any
 
 import numpy as np
 
+from habjax.io.files import excerpt
 from habjax.terrain.errors import TerrainError
 
 __all__ = [
@@ -98,7 +99,15 @@ class DemSource(abc.ABC):
         if win is None:
             return None
         rows, cols = win
-        h = np.asarray(self._read(rows, cols, stride), np.float32)
+        try:
+            h = np.asarray(self._read(rows, cols, stride), np.float32)
+        except (OSError, ValueError, RuntimeError) as err:  # a damaged file's data
+            if isinstance(err, TerrainError):
+                raise
+            raise TerrainError(
+                f"{getattr(self, 'path', self.name)}: cannot read its heights "
+                f"({excerpt(err, 120)}); is the file truncated or corrupt?"
+            ) from err
         lat = self.lat0_deg + self.dlat_deg * np.arange(rows.start, rows.stop, stride)
         lon = self.lon0_deg + self.dlon_deg * np.arange(cols.start, cols.stop, stride)
         return lat, lon, h
