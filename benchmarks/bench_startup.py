@@ -20,7 +20,9 @@ the warm runs, no caches-off runs, no wind-load or compile children.
   cache directory each time (no wind grid, no compiled executables), ``warm`` = the
   same directory after one priming run.
 
-Each child gets its own ``HABJAX_CACHE_DIR`` (a temporary directory), so the user's
+Whole-process rows also give the CPU time of the child (user + system, all threads,
+``getrusage``): on a loaded machine the wall time grows with the load, the CPU time
+much less. Each child gets its own ``HABJAX_CACHE_DIR`` (a temporary directory), so the user's
 cache is untouched. Python's bytecode cache is on for the children (as for an installed
 package: ``PYTHONDONTWRITEBYTECODE`` dropped, ``PYTHONPYCACHEPREFIX`` a temporary
 directory, so nothing is written into the checkout); ``--no-bytecode-cache`` keeps the
@@ -37,6 +39,7 @@ import argparse
 import json
 import os
 import platform
+import resource
 import shutil
 import statistics
 import subprocess
@@ -44,7 +47,7 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 REPO = Path(__file__).resolve().parents[1]
 GFS = (REPO / ".." / "shared" / "data" / "winds" / "gfs-2026050118z").resolve()
@@ -106,7 +109,21 @@ def _env(cache: Path) -> dict[str, str]:
     return env
 
 
-def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, str]:
+class Run(NamedTuple):
+    """One child process: wall time [s], CPU time (user + system, every thread) [s]."""
+
+    wall: float
+    cpu: float
+    stdout: str
+
+
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _run(cmd: list[str], env: dict[str, str]) -> Run:
+    cpu0 = _children_cpu_s()
     t0 = time.perf_counter()
     proc = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=900)
     wall = time.perf_counter() - t0
@@ -114,15 +131,22 @@ def _run(cmd: list[str], env: dict[str, str]) -> tuple[float, str]:
         raise RuntimeError(
             f"{' '.join(cmd[:6])} ...: exit {proc.returncode}\n{proc.stderr[-2000:]}"
         )
-    return wall, proc.stdout
+    return Run(wall, _children_cpu_s() - cpu0, proc.stdout)
 
 
-def _stats(values: list[float]) -> dict[str, Any]:
-    return {
-        "min_s": min(values),
-        "median_s": statistics.median(values),
-        "runs_s": [round(v, 3) for v in values],
+def _stats(values: list[float] | list[Run]) -> dict[str, Any]:
+    """min, median and every run of the wall times [s] (and of the CPU times of
+    whole-process runs: they move much less with the machine's load)."""
+    walls = [v.wall if isinstance(v, Run) else v for v in values]
+    out: dict[str, Any] = {
+        "min_s": min(walls),
+        "median_s": statistics.median(walls),
+        "runs_s": [round(v, 3) for v in walls],
     }
+    cpus = [v.cpu for v in values if isinstance(v, Run)]
+    if cpus:
+        out |= {"cpu_min_s": min(cpus), "cpu_median_s": statistics.median(cpus)}
+    return out
 
 
 def _fresh() -> Path:
@@ -135,15 +159,15 @@ def _whole(args_extra: list[str], repeats: int, quick: bool = False) -> dict[str
     for _ in range(1 if quick else repeats):
         d = _fresh()
         try:
-            cold.append(_run(cmd, _env(d))[0])
+            cold.append(_run(cmd, _env(d)))
         finally:
             shutil.rmtree(d, ignore_errors=True)
     d = _fresh()
     try:
         _run(cmd, _env(d))  # prime
-        warm = [_run(cmd, _env(d))[0] for _ in range(repeats)]
+        warm = [_run(cmd, _env(d)) for _ in range(repeats)]
         no_cache = [
-            _run([*cmd, "--no-wind-cache", "--no-compile-cache"], _env(d))[0]
+            _run([*cmd, "--no-wind-cache", "--no-compile-cache"], _env(d))
             for _ in range(0 if quick else max(1, repeats // 2))
         ]
     finally:
@@ -155,8 +179,8 @@ def _whole(args_extra: list[str], repeats: int, quick: bool = False) -> dict[str
 
 
 def _child_json(code: str, args: list[str], cache: Path) -> tuple[float, dict]:
-    wall, out = _run([sys.executable, "-c", code, *args], _env(cache))
-    return wall, json.loads(out.strip().splitlines()[-1])
+    run = _run([sys.executable, "-c", code, *args], _env(cache))
+    return run.wall, json.loads(run.stdout.strip().splitlines()[-1])
 
 
 def main() -> None:
@@ -178,12 +202,12 @@ def main() -> None:
         _PYCACHE = tmp / "pycache"
         _run([sys.executable, "-c", "import habjax.cli, habjax.prediction"], _env(tmp))
     env = _env(tmp)
-    res["python"] = _stats([_run([sys.executable, "-c", "pass"], env)[0] for _ in range(n)])
+    res["python"] = _stats([_run([sys.executable, "-c", "pass"], env) for _ in range(n)])
     res["import_cli"] = _stats(
-        [_run([sys.executable, "-c", "import habjax.cli"], env)[0] for _ in range(n)]
+        [_run([sys.executable, "-c", "import habjax.cli"], env) for _ in range(n)]
     )
     res["import_predict"] = _stats(
-        [_run([sys.executable, "-c", "import habjax.prediction"], env)[0] for _ in range(n)]
+        [_run([sys.executable, "-c", "import habjax.prediction"], env) for _ in range(n)]
     )
     print(
         f"python {res['python']['min_s']:.2f} s, import habjax.cli "
@@ -197,14 +221,16 @@ def main() -> None:
     r = res["predict_det"]
     print(
         f"habjax predict (deterministic): cold {r['cold']['min_s']:.2f} s, "
-        f"warm {r['warm']['min_s']:.2f} s (median {r['warm']['median_s']:.2f})"
+        f"warm {r['warm']['min_s']:.2f} s (median {r['warm']['median_s']:.2f}; "
+        f"CPU {r['warm']['cpu_min_s']:.2f} s)"
     )
     if not args.skip_members:
         res["predict_members"] = _whole(["--members", str(args.members)], n, args.quick)
         r = res["predict_members"]
         print(
             f"habjax predict --members {args.members}: cold {r['cold']['min_s']:.2f} s, "
-            f"warm {r['warm']['min_s']:.2f} s (median {r['warm']['median_s']:.2f})"
+            f"warm {r['warm']['min_s']:.2f} s (median {r['warm']['median_s']:.2f}; "
+            f"CPU {r['warm']['cpu_min_s']:.2f} s)"
         )
     shutil.rmtree(tmp, ignore_errors=True)
     out = {

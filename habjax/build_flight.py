@@ -19,6 +19,7 @@ import jax.numpy as jnp
 from habjax.assemble import capacity_s, check_profile, flight_time_estimate_s, free_balloon
 from habjax.inputs import InputError, check, iso, parse_time
 from habjax.spec import Flight, Launch
+from habjax.startup import device_array, prng_key
 from habjax.state import Config, Env, Params
 from habjax.vehicle import FloatRates, Rates, Vehicle
 from habjax.winds.base import WindField
@@ -119,7 +120,7 @@ def build(
     info: dict[str, Any] = {}
     # The profile against the start and the stop time: one home, assemble.check_profile.
     stop_s = check_profile(launch, flight, t_launch, tr)
-    a = lambda x: jnp.asarray(x, dtype)
+    a = lambda x: device_array(x, dtype)  # host-built: no conversion program
     phase = launch.start_phase
     veh: Vehicle
     if flight.profile == "standard":
@@ -164,14 +165,14 @@ def build(
         launch_time_s=a(launch_time_s),
         ground_alt_m=a(ground),
         vehicle=veh,
-        start_phase=jnp.asarray(phase, jnp.int32),
+        start_phase=device_array(phase, jnp.int32),
         float_stop_s=a(stop_s),
         max_flight_time_s=a(max_flight_time_s),
         wind_error_sigma_m_s=a(0.0),
         wind_error_tau_s=a(6 * 3600.0),
         wind_error_length_m=a(3000.0),
-        member=jnp.asarray(0, jnp.int32),
-        key=jax.random.PRNGKey(0),
+        member=device_array(0, jnp.int32),
+        key=prng_key(0),
     )
     prior = learned.prior if learned is not None else None
     about = learned.about if learned is not None else None

@@ -91,6 +91,7 @@ from habjax.sphere import (
     sphere_cd_re,
     sphere_high_cd,
 )
+from habjax.startup import device_array
 
 __all__ = [
     "RE_MIN",
@@ -248,8 +249,8 @@ class AscentDrag(eqx.Module):
 
 def _leaf(x: ArrayLike) -> Array:
     """A float leaf: arrays keep their dtype, Python numbers get the default float."""
-    if isinstance(x, int | float):
-        return jnp.asarray(x, jnp.result_type(float))
+    if isinstance(x, int | float):  # host-built: no conversion program at start-up
+        return device_array(x, jnp.result_type(float))
     return jnp.asarray(x)
 
 

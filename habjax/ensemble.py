@@ -38,6 +38,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 from habjax.aot import aot_jit
 from habjax.inputs import INPUTS, InputError
 from habjax.integrate import simulate
+from habjax.startup import prng_key
 from habjax.state import Config, Env, FlightResult, Params
 from habjax.uncertainty import Uncertainty
 from habjax.vehicle import FloatRates, Rates, Vehicle
@@ -239,7 +240,7 @@ def run_ensemble(
         raise InputError("chunk_size", chunk_size, ">= 1", f"must be >= 1, got {chunk_size}")
     unc = Uncertainty() if uncertainty is None else uncertainty
     if isinstance(key, int):
-        key = jax.random.PRNGKey(key)
+        key = prng_key(key)  # host-built, bitwise jax.random.PRNGKey (habjax.startup)
     devs = list(devices) if devices is not None else jax.local_devices()
     nd = len(devs)
     # Small ensembles use the next power of two (at most 2x padding), so a server asked
@@ -260,7 +261,7 @@ def run_ensemble(
         if c % host_count != host_index:
             continue
         idx = np.arange(c * chunk, (c + 1) * chunk, dtype=np.int32)
-        idx_dev = jax.device_put(idx, sharding) if sharding is not None else jnp.asarray(idx)
+        idx_dev = jax.device_put(idx, sharding)  # (None: the default device; no program)
         run = _chunk_kept if sharding is None else _chunk
         res = run(nominal, unc_arr, key, idx_dev, env, cfg, n_forecast, prior)
         res = jax.tree.map(np.asarray, res)

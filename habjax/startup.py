@@ -13,19 +13,47 @@ back right after, so entry points and metadata work as usual afterwards.
 XLA loaded, finalisation (a garbage collection over every object, the modules' dicts,
 the backend's destructors) costs 0.3-1.5 s on these 2 cores, after the answer is
 written.
+
+:func:`pause_gc` and :func:`resume_gc` keep Python's cyclic garbage collector off
+while the command starts: importing jax, equinox and habjax allocates ~175,000 objects
+that live to the end, and every generation-2 collection during those imports scans all
+of them (a full collection after the imports takes 0.16 s of CPU here, and they find
+about a thousand unreachable objects). Once the command's modules are imported,
+``gc.freeze()`` moves what is alive to the permanent generation, which later
+collections skip, and the collector is switched back on: 15 % of a warm ``habjax
+predict``'s CPU time (``benchmarks/startup_timeline.py``).
+
+:func:`device_array` and :func:`prng_key` build the engine's small inputs (a launch's
+scalars, the key of seed 0) on the host and hand them to the device: ``jnp.asarray(x,
+dtype)`` of a Python number and ``jax.random.PRNGKey`` each run a little XLA program
+(``convert_element_type``, ``threefry_seed``), and a process's first such program pays
+for setting up MLIR and the lowering: 0.1-0.3 s of a warm ``habjax predict`` whose
+flight program itself is loaded precompiled (:mod:`habjax.aot`). Same dtypes, same
+bits.
 """
 
 from __future__ import annotations
 
 import atexit
+import gc
 import importlib.metadata as _md
 import os
 import sys
 import threading
 from collections.abc import Iterator
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-__all__ = ["exit_process", "import_jax"]
+if TYPE_CHECKING:
+    import jax
+
+__all__ = ["device_array", "exit_process", "import_jax", "pause_gc", "prng_key", "resume_gc"]
+
+#: True while :func:`pause_gc` holds the collector off.
+_gc_paused = False
+
+#: Host values that :func:`device_array` converts with NumPy (jax arrays and tracers go
+#: to ``jnp.asarray``).
+_HOST = (bool, int, float, complex)
 
 
 def import_jax() -> None:
@@ -45,6 +73,25 @@ def import_jax() -> None:
         import jax.numpy  # noqa: F401
     finally:
         _md.distributions = original
+
+
+def pause_gc() -> None:
+    """Switch the cyclic garbage collector off for the start-up (no-op when it is off
+    already: whoever switched it off keeps it so)."""
+    global _gc_paused
+    if gc.isenabled():
+        gc.disable()
+        _gc_paused = True
+
+
+def resume_gc() -> None:
+    """After :func:`pause_gc`: freeze every object alive now (the imported modules)
+    into the permanent generation and switch the collector back on; else a no-op."""
+    global _gc_paused
+    if _gc_paused:
+        _gc_paused = False
+        gc.freeze()
+        gc.enable()
 
 
 def exit_process(status: int) -> int:
@@ -67,3 +114,41 @@ def exit_process(status: int) -> int:
         except (OSError, ValueError):  # a closed pipe: nothing more to say
             pass
     os._exit(status)
+
+
+def device_array(x: Any, dtype: Any) -> jax.Array:
+    """``jnp.asarray(x, dtype)`` without compiling a conversion program: a Python or
+    NumPy number or array is converted by NumPy (round to nearest, as XLA does) and put
+    on the default device, uncommitted. Anything else (a jax array, a tracer) goes to
+    ``jnp.asarray``."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    if isinstance(x, (*_HOST, np.ndarray, np.generic)):
+        return jax.device_put(np.asarray(x, jnp.dtype(dtype)))
+    return jnp.asarray(x, dtype)
+
+
+def prng_key(seed: int) -> jax.Array:
+    """``jax.random.PRNGKey(seed)`` (a raw ``uint32[2]`` threefry key) built on the host.
+
+    jax's threefry seed is ``[seed >> 32, seed & 0xFFFFFFFF]`` of the seed as the
+    default integer (``int32``, or ``int64`` with x64; a shift by the width is 0). Any
+    other PRNG implementation, a seed outside that integer's range (jax's own error)
+    or a non-integer goes to ``jax.random.PRNGKey``.
+    """
+    import jax
+    import numpy as np
+
+    impl = str(getattr(jax.config, "jax_default_prng_impl", ""))
+    custom = bool(getattr(jax.config, "jax_enable_custom_prng", False))
+    if impl != "threefry2x32" or custom or isinstance(seed, bool) or not isinstance(seed, int):
+        return jax.random.PRNGKey(seed)
+    x64 = bool(getattr(jax.config, "jax_enable_x64", False))
+    bits = 64 if x64 else 32
+    if not -(2 ** (bits - 1)) <= seed < 2 ** (bits - 1):
+        return jax.random.PRNGKey(seed)
+    unsigned = seed % 2**bits
+    hi = (unsigned >> 32) if x64 else 0
+    return jax.device_put(np.array([hi, unsigned & 0xFFFFFFFF], np.uint32))

@@ -104,10 +104,10 @@ class Uncertainty:
 
     def as_arrays(self, dtype: jax.typing.DTypeLike) -> dict[str, jax.Array]:
         """The sigmas as a dict of arrays (traced: new values do not recompile)."""
-        import jax.numpy as jnp
+        from habjax.startup import device_array  # host-built: no conversion program
 
         return {
-            f.name: jnp.asarray(
+            f.name: device_array(
                 getattr(self, f.name), bool if f.name == "forecast_members" else dtype
             )
             for f in dataclasses.fields(self)

@@ -9,7 +9,9 @@ import subprocess
 import sys
 from pathlib import Path
 
-from tests.conftest import REPO_ROOT
+import pytest
+
+from tests.conftest import REPO_ROOT, SHARED_DATA, require_path
 
 HEAVY = ("jax", "xarray", "cfgrib", "pandas", "matplotlib", "fastapi", "scipy", "uvicorn")
 
@@ -104,6 +106,112 @@ def test_prediction_path_skips_plotting_server_and_scipy() -> None:
     assert not [m for m in ("matplotlib", "fastapi", "uvicorn", "scipy", "xarray") if m in mods]
 
 
+#: A child that runs ``habjax predict`` (``cli._main``, the command's own path) and
+#: reports every program jax lowered to MLIR (a compile, or a persistent-cache look-up:
+#: each needs the lowering first) and the modules imported by the end.
+_WATCHED_PREDICT = (
+    "import contextlib, io, json, sys\n"
+    "from habjax.startup import import_jax; import_jax()\n"
+    "import jax.monitoring\n"
+    "lowered = []\n"
+    "jax.monitoring.register_event_duration_secs_listener(\n"
+    "    lambda e, d, **k: lowered.append(e) if e.endswith('jaxpr_to_mlir_module_duration')"
+    " else None)\n"
+    "import habjax.cli\n"
+    "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
+    "    rc = habjax.cli._main(sys.argv[1:])\n"
+    "print(json.dumps({'rc': rc, 'lowered': len(lowered), 'modules': sorted(sys.modules),"
+    " 'out': out.getvalue()}))"
+)
+
+
+def _watched_predict(args: list[str], env: dict[str, str]) -> dict:
+    child = subprocess.run(
+        [sys.executable, "-c", _WATCHED_PREDICT, "predict", *args],
+        env=env,
+        capture_output=True,
+        text=True,
+        cwd=REPO_ROOT,
+        timeout=600,
+    )
+    assert child.returncode == 0, child.stderr[-2000:]
+    got = json.loads(child.stdout.strip().splitlines()[-1])
+    assert got["rc"] == 0
+    return got
+
+
+#: Not on the path of a prediction written as JSON (a PNG imports matplotlib).
+NOT_ON_PREDICT = ("matplotlib", "PIL", "scipy", "xarray", "pandas", "cfgrib", "fastapi", "uvicorn")
+
+
+def test_warm_predict_on_gfs_lowers_no_program_and_imports_no_plotting_or_io_stack(
+    tmp_path: Path,
+) -> None:
+    """A warm ``habjax predict`` on a ``.dat`` GFS (the wind grid memory-mapped from the
+    cache, JSON out) runs the flight program loaded from the kept executables and builds
+    its inputs on the host: jax lowers nothing (before the host-built scalars and key,
+    four little conversion and seeding programs were lowered and looked up, 0.1-0.3 s),
+    and neither plotting nor scipy, xarray, pandas, cfgrib or the server is imported.
+    (The embedded winds: :func:`test_compile_cache_is_on_by_default_and_can_be_turned_off`.)"""
+    args = ["--launch-latitude", "38", "--launch-longitude", "-76", "--no-progress"]
+    args += ["--launch-datetime", "2026-05-01T19:00:00Z"]
+    args += ["--winds", str(require_path(SHARED_DATA / "winds" / "gfs-2026050118z"))]
+    env = {k: v for k, v in os.environ.items() if not k.startswith("HABJAX_NO_")}
+    env["HABJAX_CACHE_DIR"] = str(tmp_path)
+    prime = subprocess.run(
+        [sys.executable, "-m", "habjax.cli", "predict", *args],
+        env=env,
+        capture_output=True,
+        timeout=600,
+    )
+    assert prime.returncode == 0, prime.stderr[-2000:]
+    got = _watched_predict(args, env)
+    assert got["out"].encode() == prime.stdout  # the same bytes
+    assert got["lowered"] == 0
+    assert not [m for m in NOT_ON_PREDICT if m in got["modules"]]
+
+
+def test_host_built_inputs_are_bitwise_jax_s() -> None:
+    """``startup.device_array`` and ``startup.prng_key`` give what ``jnp.asarray`` and
+    ``jax.random.PRNGKey`` give: dtype, weak type, shape and bits (x64 here, as the
+    tests run; the CLI's float32 is the same conversion)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from habjax.startup import device_array, prng_key
+
+    for seed in (0, 1, 7, -1, 12345, 2**31 - 1, -(2**31), 2**40, -(2**40), 2**63 - 1):
+        a, b = prng_key(seed), jax.random.PRNGKey(seed)
+        assert (a.dtype, a.shape) == (b.dtype, b.shape) and np.array_equal(a, b), seed
+    for x in (1.5, 0.1, 3, -0.0, float("nan"), float("inf"), np.float64(0.1), True):
+        for dtype in (jnp.float32, jnp.float64, jnp.int32, bool):
+            if dtype is jnp.int32 and isinstance(x, float) and not np.isfinite(x):
+                continue  # jnp and NumPy both refuse
+            a, b = device_array(x, dtype), jnp.asarray(x, dtype)
+            assert (a.dtype, a.weak_type, a.shape) == (b.dtype, b.weak_type, b.shape)
+            assert np.asarray(a).tobytes() == np.asarray(b).tobytes(), (x, dtype)
+    traced = jax.jit(lambda v: device_array(v, jnp.float32))(jnp.float64(2.5))
+    assert traced.dtype == jnp.float32 and float(traced) == 2.5
+
+
+def test_collector_is_paused_for_the_start_up_and_frozen_after() -> None:
+    code = (
+        "import gc\n"
+        "from habjax import startup\n"
+        "startup.pause_gc(); assert not gc.isenabled()\n"
+        "import habjax.prediction\n"
+        "startup.resume_gc(); assert gc.isenabled() and gc.get_freeze_count() > 10000\n"
+        "gc.disable(); startup.pause_gc(); startup.resume_gc()\n"
+        "assert not gc.isenabled()  # switched off by someone else: left off\n"
+        "print('ok')"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=REPO_ROOT, timeout=120
+    )
+    assert out.stdout.strip() == "ok", out.stderr[-2000:]
+
+
 def test_import_jax_puts_the_metadata_listing_back() -> None:
     code = (
         "import importlib.metadata as md; orig = md.distributions\n"
@@ -139,10 +247,14 @@ def test_compile_cache_is_on_by_default_and_can_be_turned_off(tmp_path: Path) ->
         [*cmd, "--no-compile-cache"], env=env, capture_output=True, text=True, timeout=600
     )
     assert json.loads(again.stdout) == json.loads(first.stdout)
-    warm = subprocess.run(cmd, env=env, capture_output=True, text=True, timeout=600)
-    assert warm.returncode == 0, warm.stderr
-    assert warm.stdout == first.stdout
+    warm = _watched_predict(cmd[4:], env)  # the command's path, jax's lowerings counted
+    assert warm["out"] == first.stdout
     assert sorted(p.name for p in (tmp_path / "aot").iterdir()) == kept  # loaded, not new
+    # Nothing traced, lowered or looked up: the kept flight program and US76 table, the
+    # inputs built on the host (habjax.startup.device_array, prng_key); no plotting,
+    # scipy, xarray... for a JSON answer.
+    assert warm["lowered"] == 0
+    assert not [m for m in NOT_ON_PREDICT if m in warm["modules"]]
 
 
 def test_public_predict_is_the_function_after_its_module_loads() -> None:

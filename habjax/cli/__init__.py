@@ -103,14 +103,19 @@ def main(argv: Sequence[str] | None = None) -> int:
     habjax.cli``) it ends the process itself once the command is done
     (:func:`habjax.startup.exit_process`: the interpreter's teardown skipped)."""
     if argv is None:
-        status = _main(sys.argv[1:])
-        from habjax.startup import exit_process
+        from habjax.startup import exit_process, pause_gc
 
+        pause_gc()  # until the command's modules are imported (habjax.startup)
+        status = _main(sys.argv[1:])
         return exit_process(status)
     return _main(list(argv))
 
 
 def _main(argv: list[str]) -> int:
+    from habjax.startup import resume_gc
+
+    if argv[:1] != ["predict"] or any(a.startswith("--from-telemetry") for a in argv):
+        resume_gc()  # predict resumes it once its engine is imported (cli.predict.run)
     if argv[:1] == ["predict"] and any(a.startswith("--from-telemetry") for a in argv):
         from habjax.cli import live  # a flight in the air: its own parser
 

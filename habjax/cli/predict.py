@@ -37,7 +37,10 @@ def add_parser(sub: Any) -> None:
 def run(args: argparse.Namespace) -> int:
     from habjax.io.formats import SUFFIX_FORMATS, render
     from habjax.prediction import predict, predict_ensemble
+    from habjax.startup import resume_gc
     from habjax.winds.source import check_domain
+
+    resume_gc()  # the engine is imported: the collector back on (habjax.startup)
 
     fmt = args.format
     if fmt is None:

@@ -34,6 +34,7 @@ from jax.typing import ArrayLike
 
 from habjax.atmosphere import standard_atmosphere
 from habjax.smooth import blend, blend_weight
+from habjax.startup import device_array
 from habjax.winds.base import WindField, WindSample
 
 __all__ = [
@@ -137,8 +138,9 @@ class SeedProfileWind(_AltitudeProfileWind):
     direction_from_deg: Array
 
     def __init__(self, surface_speed_m_s: ArrayLike = 5.0, direction_from_deg: ArrayLike = 270.0):
-        self.surface_speed_m_s = jnp.asarray(surface_speed_m_s, dtype=jnp.result_type(float))
-        self.direction_from_deg = jnp.asarray(direction_from_deg, dtype=jnp.result_type(float))
+        # Host-built (habjax.startup.device_array): no conversion program at start-up.
+        self.surface_speed_m_s = device_array(surface_speed_m_s, jnp.result_type(float))
+        self.direction_from_deg = device_array(direction_from_deg, jnp.result_type(float))
 
     def profile_uv(self, alt_m: Array) -> tuple[Array, Array]:
         return seed_wind_profile(alt_m, self.surface_speed_m_s, self.direction_from_deg)

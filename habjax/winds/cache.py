@@ -148,8 +148,7 @@ def _store(grid: Any, entry: Path) -> None:
 
 
 def _load(entry: Path) -> Any:
-    import jax.numpy as jnp
-
+    from habjax.startup import device_array
     from habjax.winds.grid import GridWind
 
     meta = json.loads((entry / "meta.json").read_text())
@@ -165,7 +164,7 @@ def _load(entry: Path) -> Any:
     dtype = data.dtype
     return GridWind(
         data=data,  # type: ignore[arg-type]  # made a device array by select_times
-        **{name: jnp.asarray(meta[name], dtype) for name in _SCALARS},
+        **{name: device_array(meta[name], dtype) for name in _SCALARS},  # no program
         epoch=np.asarray(meta["epoch"], np.float64),
         time_range=np.asarray(meta["time_range"], np.float64),
         global_lon=meta["global_lon"],

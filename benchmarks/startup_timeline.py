@@ -1,0 +1,243 @@
+"""Startup timeline: where the wall time of a warm ``habjax predict`` goes.
+
+Run from the repository root: ``python benchmarks/startup_timeline.py [--repeats N]
+[--members M]``. A fresh Python process runs the command a user runs (``habjax predict``
+on the shared 9-file GFS ``.dat``, CLI defaults, JSON to stdout) with warm caches (one
+priming run first, in a temporary ``HABJAX_CACHE_DIR``), and marks ``time.perf_counter``
+(``CLOCK_MONOTONIC``, the same clock in the parent and the child) at each phase:
+
+* ``interpreter``: from the parent's ``Popen`` to the child's first line (``python``
+  itself, ``site``, the editable-install finder);
+* ``import_cli``: ``habjax.cli`` (argparse, the table of inputs);
+* ``import_numpy``, ``import_ml_dtypes``, ``import_jax`` (jaxlib included),
+  ``import_equinox``, ``import_engine`` (``habjax.prediction``, ``habjax.io.formats``,
+  ``habjax.winds.source``): the imports of ``habjax predict``, in its order;
+* ``backend``: jax's CPU client (``jax.devices()``);
+* ``parse``: the parser, the checks, the launch, flight and config objects;
+* ``winds``: ``--winds`` loaded (the memory-mapped grid when warm);
+* ``setup``: the engine's inputs (``build``) and the AOT key;
+* ``exe_load``: compiled programs read from ``<cache>/aot`` and deserialised;
+* ``run``: the flight program(s) running, and results to the host;
+* ``render``: the JSON (or PNG) text; ``write``: to stdout;
+* ``exit``: from the command's return to the parent seeing the process end.
+
+The phases are measured in-process (the command's functions wrapped, nothing else
+changed); the child imports the engine before parsing, where the CLI imports it while
+parsing, so the order differs, not the work. Each phase is reported as its minimum and
+median over the repeats, wall time and CPU time (every thread: ``time.process_time``
+in the child, ``getrusage`` of the whole child for the total; on these shared 2-core
+machines the CPU time moves much less with the load than the wall time), with the whole
+process's. A second child with
+``python -X importtime`` gives the import time by top-level package. Prints a table and
+writes ``benchmarks/results/startup_timeline.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import re
+import resource
+import shutil
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "benchmarks"))
+
+from bench_startup import GFS, LAUNCH  # noqa: E402
+
+RESULTS = REPO / "benchmarks" / "results" / "startup_timeline.json"
+
+_CHILD = r"""
+import os, sys, time
+marks = [("interpreter", time.perf_counter(), time.process_time())]
+def mark(name):
+    marks.append((name, time.perf_counter(), time.process_time()))
+import habjax.cli as cli
+mark("import_cli")
+import numpy
+mark("import_numpy")
+import ml_dtypes
+mark("import_ml_dtypes")
+from habjax.startup import import_jax
+import_jax()
+mark("import_jax")
+import equinox
+mark("import_equinox")
+import habjax.prediction, habjax.io.formats, habjax.winds.source
+mark("import_engine")
+import jax
+jax.devices()
+mark("backend")
+import habjax.aot as aot
+import habjax.cli.args as args_mod
+import habjax.io.formats as formats
+def wrap(owner, name, before, after):
+    fn = getattr(owner, name)
+    def wrapped(*a, **k):
+        mark(before)
+        try:
+            return fn(*a, **k)
+        finally:
+            mark(after)
+    setattr(owner, name, wrapped)
+wrap(args_mod, "winds_from_args", "parse", "winds")
+wrap(aot, "_load", "setup", "exe_load")
+wrap(formats, "render", "run", "render")
+wrap(args_mod, "write_output", "render_gap", "write")
+status = cli._main(sys.argv[1:])
+mark("command_end")
+t0 = float(os.environ["HABJAX_TIMELINE_T0"])
+out = {"t0": t0, "marks": [(n, t - t0, c) for n, t, c in marks]}
+with open(os.environ["HABJAX_TIMELINE_OUT"], "w") as f:
+    f.write(__import__("json").dumps(out))
+from habjax.startup import exit_process
+exit_process(status)
+"""
+
+
+def _env(cache: Path) -> dict[str, str]:
+    env = {**os.environ, "HABJAX_CACHE_DIR": str(cache), "PYTHONPATH": str(REPO)}
+    env.pop("HABJAX_NO_COMPILE_CACHE", None)
+    env.pop("HABJAX_NO_WIND_CACHE", None)
+    env.setdefault("JAX_PLATFORMS", "cpu")
+    env.pop("PYTHONDONTWRITEBYTECODE", None)  # as an installed package: bytecode cached
+    env["PYTHONPYCACHEPREFIX"] = str(cache / "pycache")
+    return env
+
+
+def _phases(marks: list[list[Any]], wall: float, cpu: float) -> dict[str, Any]:
+    """Wall and CPU durations [s] of each phase: a mark's time minus the one before it
+    (the interpreter's CPU: the child's CPU at its first line; exit's: the rest)."""
+    out: dict[str, list[float]] = {}
+    prev_t = prev_c = 0.0
+    for name, t, c in marks:
+        w, u = out.get(name, [0.0, 0.0])
+        out[name] = [w + t - prev_t, u + c - prev_c]
+        prev_t, prev_c = t, c
+    out["exit"] = [wall - prev_t, cpu - prev_c]
+    for gap, into in (("render_gap", "render"), ("command_end", "write")):
+        if gap in out:  # render() returns to the command, which writes: one phase
+            w, u = out.pop(gap)
+            out[into] = [out.get(into, [0.0, 0.0])[0] + w, out.get(into, [0.0, 0.0])[1] + u]
+    return {"wall": [wall, cpu], **out}
+
+
+def _children_cpu_s() -> float:
+    ru = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return ru.ru_utime + ru.ru_stime
+
+
+def _timeline(cmd_args: list[str], cache: Path) -> dict[str, Any]:
+    out_path = cache / "timeline.json"
+    env = _env(cache) | {"HABJAX_TIMELINE_OUT": str(out_path)}
+    cpu0 = _children_cpu_s()
+    t0 = time.perf_counter()
+    env["HABJAX_TIMELINE_T0"] = repr(t0)
+    proc = subprocess.run(
+        [sys.executable, "-c", _CHILD, "predict", *cmd_args],
+        env=env,
+        cwd=REPO,
+        capture_output=True,
+        timeout=900,
+    )
+    wall = time.perf_counter() - t0
+    cpu = _children_cpu_s() - cpu0
+    if proc.returncode != 0:
+        raise RuntimeError(proc.stderr.decode()[-2000:])
+    return _phases(json.loads(out_path.read_text())["marks"], wall, cpu)
+
+
+def _importtime(cmd_args: list[str], cache: Path) -> dict[str, float]:
+    """Self time [s] of each top-level package's imports in ``habjax predict``."""
+    proc = subprocess.run(
+        [sys.executable, "-X", "importtime", "-m", "habjax.cli", "predict", *cmd_args],
+        env=_env(cache),
+        cwd=REPO,
+        capture_output=True,
+        text=True,
+        timeout=900,
+    )
+    total: dict[str, float] = {}
+    for line in proc.stderr.splitlines():
+        m = re.match(r"import time:\s+(\d+) \|\s+\d+ \|\s*(\S+)", line)
+        if m:
+            top = m[2].split(".")[0]
+            total[top] = total.get(top, 0.0) + int(m[1]) * 1e-6
+    return dict(sorted(total.items(), key=lambda kv: -kv[1]))
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--members", type=int, default=0, help="0: deterministic")
+    args = ap.parse_args()
+    if not GFS.exists():
+        sys.exit(f"startup_timeline: {GFS} not found (../shared/data beside the repository)")
+    cmd_args = [*LAUNCH, *(["--members", str(args.members)] if args.members else [])]
+    load0 = os.getloadavg()
+    cache = Path(tempfile.mkdtemp(prefix="habjax-timeline-"))
+    try:
+        _timeline(cmd_args, cache)  # prime: wind grid, compiled programs, bytecode
+        runs = [_timeline(cmd_args, cache) for _ in range(args.repeats)]
+        imports = _importtime(cmd_args, cache)
+    finally:
+        shutil.rmtree(cache, ignore_errors=True)
+    names = list(runs[0])
+    table = {}
+    for n in names:
+        wall = [r.get(n, [0.0, 0.0])[0] for r in runs]
+        cpu = [r.get(n, [0.0, 0.0])[1] for r in runs]
+        table[n] = {
+            "min_s": min(wall),
+            "median_s": statistics.median(wall),
+            "cpu_min_s": min(cpu),
+            "cpu_median_s": statistics.median(cpu),
+        }
+    load1 = os.getloadavg()
+    print(f"habjax predict{' --members ' + str(args.members) if args.members else ''}, warm")
+    print(f"{'phase':<18}{'wall min':>9}{'median':>8}{'cpu min':>9}{'median':>8}  [s]")
+    for n in names:
+        t = table[n]
+        print(
+            f"{n:<18}{t['min_s']:9.3f}{t['median_s']:8.3f}{t['cpu_min_s']:9.3f}"
+            f"{t['cpu_median_s']:8.3f}"
+        )
+    top = ", ".join(f"{k} {v:.3f}" for k, v in list(imports.items())[:8])
+    print(f"imports by package (self time, s; one -X importtime run): {top}")
+    RESULTS.parent.mkdir(parents=True, exist_ok=True)
+    RESULTS.write_text(
+        json.dumps(
+            {
+                "benchmark": "startup_timeline",
+                "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+                "commit": subprocess.run(
+                    ["git", "rev-parse", "--short", "HEAD"],
+                    cwd=REPO,
+                    capture_output=True,
+                    text=True,
+                ).stdout.strip(),
+                "members": args.members,
+                "repeats": args.repeats,
+                "loadavg_start": load0,
+                "loadavg_end": load1,
+                "phases": table,
+                "runs": runs,
+                "imports_by_package_s": imports,
+            },
+            indent=1,
+        )
+        + "\n"
+    )
+    print(f"wrote {RESULTS} (load average {load0[0]:.1f} at start, {load1[0]:.1f} at end)")
+
+
+if __name__ == "__main__":
+    main()
