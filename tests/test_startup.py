@@ -9,8 +9,6 @@ import subprocess
 import sys
 from pathlib import Path
 
-import pytest
-
 from tests.conftest import REPO_ROOT, SHARED_DATA, require_path
 
 HEAVY = ("jax", "xarray", "cfgrib", "pandas", "matplotlib", "fastapi", "scipy", "uvicorn")
