@@ -7,7 +7,8 @@ For every held-out flight: the joint fit (habjax.fit, default settings, Laplace
 uncertainty) on the *other six* flights is turned into a vehicle (habjax.learned:
 drag-law covariance, hierarchical fill and CdA-per-kg populations with Student-t
 predictive laws, a burst-diameter ratio to the catalogue nominal that is Weibull with an
-early-burst part), and the held-out flight is predicted as an ensemble
+early-burst part, drawn averaged over the Weibull parameters' posterior), and the
+held-out flight is predicted as an ensemble
 from its logged neck lift, payload and balloon mass, launched at its logged launch
 point and time, in its own ascent-derived winds (habjax.winds.flight.flight_derived_wind,
 the flight's barometer for air pressure; the ensemble's correlated wind error on), ground
@@ -22,11 +23,12 @@ at the observed landing elevation. Four vertical models side by side:
 
 Quantities (observed from the log by habjax.io.segment_flight): mean ascent rate
 (launch to burst, m/s), burst altitude, time to burst, descent time, landing point. For
-each: the error of the ensemble mean, the PIT (fraction of members below the observed
+each: the error of the ensemble mean (and of its median: the early-burst part pulls the
+mean of the burst altitude down), the PIT (fraction of members below the observed
 value), whether the central 50 % / 90 % member intervals hold the observed value, and for
 the landing point the 50 % / 90 % KDE contours (habjax.dispersion). Coverage is pooled
 over flights and quantities with its binomial standard error sqrt(p (1 - p) / n) at the
-nominal p.
+nominal p, and per quantity (which quantities miss).
 
 Writes ``benchmarks/results/validate_flights.json`` (with the SHA-256 of this script, which
 tests/test_learned.py checks: edit the script, rerun it) and prints the tables.
@@ -226,7 +228,9 @@ def score(e: dict[str, np.ndarray], obs: dict[str, float], launch_alt_m: float) 
         lo50, hi50, lo90, hi90 = np.quantile(x, [0.25, 0.75, 0.05, 0.95])
         out[q] = {
             "mean": float(x.mean()),
+            "median": float(np.median(x)),
             "error": float(x.mean() - o),
+            "median_error": float(np.median(x) - o),
             "error_frac": float((x.mean() - o) / o),
             "sd": float(x.std()),
             "pit": float(np.mean(x < o)),
@@ -469,6 +473,21 @@ def main() -> None:
                 ),
                 default=math.nan,
             ),
+            "max_abs_burst_median_error_km_normal": max(
+                (
+                    abs(r[m]["burst_alt_m"]["median_error"]) / 1000.0
+                    for r in out["flights"].values()
+                    if not r["early_burst"]
+                ),
+                default=math.nan,
+            ),
+            "coverage_by_quantity": {
+                q: {
+                    level: float(np.mean([r[m][q][level] for r in out["flights"].values()]))
+                    for level in ("in50", "in90")
+                }
+                for q in (*QUANTITIES, "landing")
+            },
             "mean_landing_error_km": float(
                 np.mean([r[m]["landing"]["error_km"] for r in out["flights"].values()])
             ),
@@ -517,8 +536,8 @@ def markdown(out: dict[str, Any]) -> str:
             )
     lines.append("")
     lines.append(
-        "| model | max abs ascent-rate error | max abs burst error (normal bursts) | "
-        "mean landing error | 50 % coverage (n) | 90 % coverage (n) |"
+        "| model | max abs ascent-rate error | max abs burst error of the mean (median), "
+        "normal bursts | mean landing error | 50 % coverage (n) | 90 % coverage (n) |"
     )
     lines.append("|---|---|---|---|---|---|")
     for m in MODELS:
@@ -526,10 +545,20 @@ def markdown(out: dict[str, Any]) -> str:
         c = s["coverage"]
         lines.append(
             f"| {m} | {100 * s['max_abs_ascent_rate_error_frac']:.1f} % | "
-            f"{s['max_abs_burst_error_km_normal']:.2f} km | {s['mean_landing_error_km']:.1f} km | "
+            f"{s['max_abs_burst_error_km_normal']:.2f} "
+            f"({s['max_abs_burst_median_error_km_normal']:.2f}) km | "
+            f"{s['mean_landing_error_km']:.1f} km | "
             f"{c['in50']['fraction']:.2f} +- {c['in50']['binomial_se_at_nominal']:.2f} "
             f"({c['in50']['n']}) | {c['in90']['fraction']:.2f} +- "
             f"{c['in90']['binomial_se_at_nominal']:.2f} ({c['in90']['n']}) |"
+        )
+    lines.append("")
+    lines.append("| model | 90 % coverage by quantity: ascent, burst, to burst, descent, landing |")
+    lines.append("|---|---|")
+    for m in MODELS:
+        cq = out["summary"][m]["coverage_by_quantity"]
+        lines.append(
+            f"| {m} | " + ", ".join(f"{cq[q]['in90']:.2f}" for q in (*QUANTITIES, "landing")) + " |"
         )
     for name, r in out["flights"].items():
         if "early_burst_probability" in r:

@@ -17,7 +17,10 @@ the many bursts ASTRA's value came from; beside it an early-burst part (a flawed
 damaged balloon bursts anywhere below where sound ones do: uniform from half the nominal
 diameter to the Weibull's 1 % quantile) whose probability is the Jeffreys posterior mean
 of the flights' early bursts, fitted jointly by EM (:func:`fit_burst_mixture`), so a
-handful of normal bursts still leaves an early one a probability. A new flight's fill
+handful of normal bursts still leaves an early one a probability; a new burst is drawn
+from the Weibull averaged over its shape's and scale's posterior
+(:func:`~habjax.populations.weibull_parameter_posterior`: five normal bursts pin the
+scale to ~3 % and the shape to ~30 %, which widens the law's tails). A new flight's fill
 and CdA per kilogram are Student-t on the log scale (n - 2 and n - 1 degrees of freedom,
 scale ``tau sqrt(1 + 1/n)``): the predictive law of one more draw when the scatter
 itself is estimated from n flights.
@@ -37,9 +40,10 @@ File schema (``"schema": "habjax-vehicle/1"``; every number SI, units in the nam
 "log_sd_within", "n", "student_t_dof"}`` (the last optional; absent: log-normal);
 ``cda_slope``: ``{"distribution": "normal", "mean", "sd_between", "sd_within", "n"}``;
 ``burst``: ``{"distribution": "weibull", "shape_k", "scale_ratio", "mean_ratio",
-"sd_ratio", "prior_shape_k", "n", "scale_m", "early_fraction", "early_ratio_low"}``
-(``scale_m``: the Weibull scale of the absolute diameter, for a balloon without a
-catalogue value; the early part optional, absent: 0);
+"sd_ratio", "prior_shape_k", "n", "scale_m", "early_fraction", "early_ratio_low",
+"log_k_sd", "log_scale_sd", "log_k_scale_corr"}`` (``scale_m``: the Weibull scale of the
+absolute diameter, for a balloon without a catalogue value; the early part and the
+parameters' posterior sds and correlation optional, absent: 0);
 ``flights``: one object per flight (name, format, masses, gas, balloon, fitted values and
 sigmas, burst altitude); ``fit``: the settings and convergence of the fit.
 """
@@ -65,9 +69,11 @@ from habjax import drag as hdrag
 from habjax.populations import (
     ASTRA_SCALE_RATIO,
     ASTRA_WEIBULL_K,
+    EARLY_RATIO_LOW,
     BurstLaw,
     Population,
     _get,
+    burst_mixture_weights,
     fit_burst_mixture,
     fit_weibull,
     free_lift_fraction,
@@ -75,6 +81,7 @@ from habjax.populations import (
     hierarchical_regression,
     student_t_scale,
     weibull_mean_sd,
+    weibull_parameter_posterior,
 )
 
 __all__ = [
@@ -258,6 +265,9 @@ class LearnedVehicle:
             burst_early_frac=a(self.burst.early_fraction),
             burst_early_lo_m=a(self.burst.early_range(scale)[0]),
             burst_early_hi_m=a(self.burst.early_range(scale)[1]),
+            burst_log_k_sd=a(self.burst.log_k_sd),
+            burst_log_scale_sd=a(self.burst.log_scale_sd),
+            burst_log_k_scale_corr=a(self.burst.log_k_scale_corr),
         )
 
 
@@ -270,7 +280,9 @@ class VehiclePrior(eqx.Module):
     [-] normal, ``burst_diameter_m`` [m] from the two-part burst law
     (:class:`~habjax.populations.BurstLaw`: with probability ``burst_early_frac``
     uniform on ``[burst_early_lo_m, burst_early_hi_m]``, else Weibull by the inverse CDF
-    of a uniform). ``mean`` gives the nominal (medians, the Weibull's median).
+    of a uniform, its ``ln k`` and ``ln scale`` first drawn from their posterior,
+    ``burst_log_*``: the posterior predictive). ``mean`` gives the nominal (medians, the
+    MAP Weibull's median).
     """
 
     drag_mean: Array
@@ -289,6 +301,9 @@ class VehiclePrior(eqx.Module):
     burst_early_frac: Array
     burst_early_lo_m: Array
     burst_early_hi_m: Array
+    burst_log_k_sd: Array
+    burst_log_scale_sd: Array
+    burst_log_k_scale_corr: Array
 
     def _drag(self, u: Array) -> Array:
         return jnp.where(self.drag_log, jnp.exp(u), u)
@@ -306,7 +321,15 @@ class VehiclePrior(eqx.Module):
         u2 = jax.random.uniform(kt[2], (2,), dt)
         early = u2[0] < self.burst_early_frac
         lo, hi = self.burst_early_lo_m, self.burst_early_hi_m
-        weibull = self.burst_scale_m * jnp.power(-jnp.log1p(-uni), 1.0 / self.burst_k)
+        # The Weibull's parameters from their posterior (a third stream: zero sds draw
+        # what a vehicle without them drew before).
+        zb = jax.random.normal(jax.random.fold_in(key, 2), (2,), dt)
+        rho = self.burst_log_k_scale_corr
+        k_m = self.burst_k * jnp.exp(self.burst_log_k_sd * zb[0])
+        scale_m = self.burst_scale_m * jnp.exp(
+            self.burst_log_scale_sd * (rho * zb[0] + jnp.sqrt(1.0 - rho * rho) * zb[1])
+        )
+        weibull = scale_m * jnp.power(-jnp.log1p(-uni), 1.0 / k_m)
         return {
             "drag": self._drag(self.drag_mean + self.drag_chol @ z),
             "fill": jnp.exp(
@@ -369,6 +392,12 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
         else (ASTRA_WEIBULL_K, ASTRA_SCALE_RATIO, 0.0)
     )
     lam_m_at_k = float(np.median(d) / np.log(2.0) ** (1.0 / k_w))  # absolute, same shape
+    burst_unc = (0.0, 0.0, 0.0)
+    if np.isfinite(ratio).any():  # the Weibull's parameter uncertainty (normal bursts)
+        r_ok = ratio[np.isfinite(ratio)]
+        burst_unc = weibull_parameter_posterior(
+            r_ok, burst_mixture_weights(r_ok, k_w, lam_r, early)
+        )
     rows: list[dict[str, Any]] = []
     for i, f in enumerate(flights):
         rows.append(
@@ -417,7 +446,14 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
             len(flights),
         ),
         burst=BurstLaw(
-            k_w, lam_r, lam_m_at_k, ASTRA_WEIBULL_K, int(np.isfinite(ratio).sum()), early
+            k_w,
+            lam_r,
+            lam_m_at_k,
+            ASTRA_WEIBULL_K,
+            int(np.isfinite(ratio).sum()),
+            early,
+            EARLY_RATIO_LOW,
+            *burst_unc,
         ),
         flights=json.loads(json.dumps(rows)),
         fit=json.loads(  # JSON types (tuples become lists), so a file round trip is exact

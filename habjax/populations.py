@@ -10,6 +10,8 @@ quantity that changes from flight to flight.
   al. 2014, *J. Aircraft* 51, 1151; shape k = 14.36), maximum a posteriori with a
   log-normal prior on k centred on ASTRA's; :func:`fit_burst_mixture`: that law with an
   early-burst part (EM; the early fraction's Jeffreys posterior mean);
+  :func:`weibull_parameter_posterior`: the uncertainty of that Weibull's ``(ln k, ln
+  lambda)`` (posterior moments on a grid), which the burst law's predictive draws carry;
 * Student-t predictive laws of a new flight's fill and CdA (:attr:`Population.dof`,
   :func:`student_t_scale`): the scatter of a few flights is itself uncertain;
 * :class:`Population`, :class:`BurstLaw`: the fitted distributions as stored in
@@ -33,6 +35,8 @@ __all__ = [
     "Population",
     "fit_weibull",
     "fit_burst_mixture",
+    "burst_mixture_weights",
+    "weibull_parameter_posterior",
     "weibull_quantile",
     "student_t_scale",
     "free_lift_fraction",
@@ -242,6 +246,69 @@ def fit_burst_mixture(
     return k, lam, frac
 
 
+def burst_mixture_weights(
+    ratio: Sequence[float] | np.ndarray,
+    k: float,
+    lam: float,
+    early_fraction: float,
+    early_low: float = EARLY_RATIO_LOW,
+) -> np.ndarray:
+    """Each flight's responsibility of the normal (Weibull) part of the two-part law
+    :func:`fit_burst_mixture` found: 1 for a burst only the Weibull explains, near 0 for
+    an early one."""
+    xa = np.asarray(ratio, float)
+    hi = weibull_quantile(k, lam, 0.01)
+    f_e = np.where((xa >= early_low) & (xa <= hi), 1.0 / max(hi - early_low, 1e-9), 0.0)
+    z = xa / lam
+    f_m = (k / lam) * z ** (k - 1.0) * np.exp(-(z**k))
+    num = (1.0 - early_fraction) * f_m
+    return np.asarray(num / np.maximum(num + early_fraction * f_e, 1e-300))
+
+
+def weibull_parameter_posterior(
+    x: Sequence[float] | np.ndarray,
+    weights: Sequence[float] | np.ndarray | None = None,
+    prior_k: float = ASTRA_WEIBULL_K,
+    prior_log_sd: float = _PRIOR_LOG_K_SD,
+    n_grid: int = 241,
+) -> tuple[float, float, float]:
+    """``(sd of ln k, sd of ln lambda, their correlation)`` of the Weibull's posterior
+    given ``x`` (the likelihood and prior of :func:`fit_weibull`, flat in ``ln lambda``):
+    its moments on a grid about the MAP, ``+-8`` asymptotic sds each way (for many
+    values the maximum-likelihood covariance of Cohen 1965, *Technometrics* 7, 579:
+    ``var(ln k) = 0.608 / n``, ``var(ln lambda) = 1.109 / (k^2 n)``, correlation
+    0.313). A burst law drawn from a handful of flights is uncertain in its shape and
+    scale; a new balloon's burst diameter is the Weibull averaged over them (the
+    posterior predictive, as the fill's Student-t law averages over its scatter)."""
+    xa = np.asarray(x, float)
+    wa = np.ones_like(xa) if weights is None else np.asarray(weights, float)
+    n = float(np.sum(wa))
+    if xa.size == 0 or n <= 0:
+        return 0.0, 0.0, 0.0
+    k0, lam0 = fit_weibull(xa, prior_k, prior_log_sd, wa)
+    sk = math.sqrt(0.608 / n)
+    if math.isfinite(prior_log_sd):
+        sk = 1.0 / math.sqrt(1.0 / sk**2 + 1.0 / prior_log_sd**2)
+    sl = math.sqrt(1.109 / n) / k0
+    lk = math.log(k0) + 8.0 * sk * np.linspace(-1.0, 1.0, n_grid)
+    ll = math.log(lam0) + 8.0 * sl * np.linspace(-1.0, 1.0, n_grid)
+    log_k, log_l = np.meshgrid(lk, ll, indexing="ij")
+    kk, lm = np.exp(log_k), np.exp(log_l)
+    logp = np.zeros_like(kk)
+    for xi, wi in zip(xa, wa, strict=True):
+        z = xi / lm
+        logp += wi * (np.log(kk / lm) + (kk - 1.0) * np.log(z) - z**kk)
+    if math.isfinite(prior_log_sd):
+        logp -= 0.5 * ((log_k - math.log(prior_k)) / prior_log_sd) ** 2
+    w = np.exp(logp - logp.max())
+    w /= w.sum()
+    mk, ml = float(np.sum(w * log_k)), float(np.sum(w * log_l))
+    vk = float(np.sum(w * (log_k - mk) ** 2))
+    vl = float(np.sum(w * (log_l - ml) ** 2))
+    c = float(np.sum(w * (log_k - mk) * (log_l - ml)))
+    return math.sqrt(vk), math.sqrt(vl), c / math.sqrt(max(vk * vl, 1e-300))
+
+
 def weibull_mean_sd(k: float, lam: float) -> tuple[float, float]:
     """Mean and standard deviation of a Weibull(k, lambda) law."""
     g1 = special.gamma(1.0 + 1.0 / k)
@@ -431,7 +498,11 @@ class BurstLaw:
     balloon with no nominal): with probability ``1 - early_fraction`` a normal burst,
     ratio ~ Weibull(k, ``scale_ratio``); with ``early_fraction`` an early burst, ratio
     uniform on ``[early_ratio_low, q01]``, ``q01`` the Weibull's 1 % quantile
-    (:func:`fit_burst_mixture`)."""
+    (:func:`fit_burst_mixture`). ``log_k_sd``, ``log_scale_sd``, ``log_k_scale_corr``:
+    the posterior uncertainty of the Weibull's ``(ln k, ln scale)``
+    (:func:`weibull_parameter_posterior`; 0: none): a new burst is drawn from a Weibull
+    whose parameters are drawn from it (the posterior predictive), and :meth:`cdf_ratio`
+    averages over it."""
 
     shape_k: float
     scale_ratio: float
@@ -440,6 +511,9 @@ class BurstLaw:
     n: int
     early_fraction: float = 0.0
     early_ratio_low: float = EARLY_RATIO_LOW
+    log_k_sd: float = 0.0
+    log_scale_sd: float = 0.0
+    log_k_scale_corr: float = 0.0
 
     @property
     def mean_sd_ratio(self) -> tuple[float, float]:
@@ -451,8 +525,12 @@ class BurstLaw:
         return self.early_ratio_low * scale / self.scale_ratio, hi
 
     def cdf_ratio(self, ratio: float) -> float:
-        """P(burst ratio <= ``ratio``) under the two-part law."""
-        main = -math.expm1(-((ratio / self.scale_ratio) ** self.shape_k))
+        """P(burst ratio <= ``ratio``) under the two-part law (the Weibull part averaged
+        over its parameters' uncertainty: 20 x 20 Gauss-Hermite nodes)."""
+        zk, zl, w = _gauss_hermite_2d(self.log_k_scale_corr)
+        k = self.shape_k * np.exp(self.log_k_sd * zk)
+        lam = self.scale_ratio * np.exp(self.log_scale_sd * zl)
+        main = float(np.sum(w * -np.expm1(-((ratio / lam) ** k))))
         lo, hi = self.early_range(self.scale_ratio)
         early = min(max((ratio - lo) / max(hi - lo, 1e-12), 0.0), 1.0)
         return self.early_fraction * early + (1.0 - self.early_fraction) * main
@@ -470,6 +548,9 @@ class BurstLaw:
             "n": self.n,
             "early_fraction": self.early_fraction,
             "early_ratio_low": self.early_ratio_low,
+            "log_k_sd": self.log_k_sd,
+            "log_scale_sd": self.log_scale_sd,
+            "log_k_scale_corr": self.log_k_scale_corr,
         }
 
     @classmethod
@@ -486,4 +567,26 @@ class BurstLaw:
             _num(d, "early_ratio_low", where, positive=True)
             if "early_ratio_low" in d
             else EARLY_RATIO_LOW,
+            _num(d, "log_k_sd", where, nonneg=True) if "log_k_sd" in d else 0.0,
+            _num(d, "log_scale_sd", where, nonneg=True) if "log_scale_sd" in d else 0.0,
+            _corr(d, where),
         )
+
+
+def _corr(d: dict[str, Any], where: str) -> float:
+    if "log_k_scale_corr" not in d:
+        return 0.0
+    r = _num(d, "log_k_scale_corr", where)
+    if not -1.0 <= r <= 1.0:
+        raise ValueError(f"{where}.log_k_scale_corr: must be in [-1, 1], got {r!r}")
+    return r
+
+
+def _gauss_hermite_2d(corr: float, n: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Nodes ``(z1, z2)`` and weights of a standard bivariate normal of correlation
+    ``corr`` (``n x n`` Gauss-Hermite product rule)."""
+    t, w = np.polynomial.hermite_e.hermegauss(n)
+    w = w / w.sum()
+    a, b = np.meshgrid(t, t, indexing="ij")
+    z2 = corr * a + math.sqrt(max(1.0 - corr * corr, 0.0)) * b
+    return a.ravel(), z2.ravel(), np.outer(w, w).ravel()

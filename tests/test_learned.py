@@ -138,6 +138,37 @@ def test_burst_law_keeps_a_probability_for_early_bursts() -> None:
     assert back == law6
 
 
+def test_burst_law_carries_its_parameters_posterior() -> None:
+    """The Weibull's (ln k, ln lambda) posterior: for many bursts (flat prior on k) its
+    sds and correlation are the maximum-likelihood asymptotics (Cohen 1965: var ln k =
+    0.608 / n, var ln lambda = 1.109 / (k^2 n), correlation 0.313); for five bursts it
+    is wide. The ensemble's draws follow the posterior predictive (the Weibull averaged
+    over the parameters: KS test against cdf_ratio, heavier tails than the MAP law), and
+    the file keeps it."""
+    x = stats.weibull_min(14.0, scale=1.1).rvs(400, random_state=2)
+    sk, sl, r = vehicle.weibull_parameter_posterior(x, prior_log_sd=math.inf)
+    k, _ = vehicle.fit_weibull(x, prior_log_sd=math.inf)
+    assert sk == pytest.approx(math.sqrt(0.608 / 400), rel=0.05)
+    assert sl == pytest.approx(math.sqrt(1.109 / 400) / k, rel=0.05)
+    assert r == pytest.approx(0.313, abs=0.05)
+    five = np.array([1.06, 1.054, 1.049, 1.155, 1.03])
+    k5, lam5 = vehicle.fit_weibull(five)
+    sk5, sl5, r5 = vehicle.weibull_parameter_posterior(five)
+    assert 0.2 < sk5 < 0.5 and 0.02 < sl5 < 0.05  # the prior on k bounds sk5 by 0.5
+    law = vehicle.BurstLaw(k5, lam5, 9.9, vehicle.ASTRA_WEIBULL_K, 5, 0.0, 0.5, sk5, sl5, r5)
+    plain = vehicle.BurstLaw(k5, lam5, 9.9, vehicle.ASTRA_WEIBULL_K, 5)
+    assert law.cdf_ratio(1.16) < plain.cdf_ratio(1.16) - 0.02  # wider upper tail
+    assert law.cdf_ratio(0.95) > plain.cdf_ratio(0.95)  # and lower
+    assert vehicle.BurstLaw.from_json(law.to_json(), "burst") == law
+    v = dataclasses.replace(_vehicle(), burst=law)
+    prior = v.prior(6.0, 9.44)
+    keys = jax.random.split(jax.random.PRNGKey(5), 20_000)
+    ratio = np.asarray(jax.jit(jax.vmap(lambda k: prior.draw(k)["burst_diameter_m"]))(keys))
+    ratio = ratio / 9.44
+    assert stats.kstest(ratio, np.vectorize(law.cdf_ratio)).pvalue > 1e-3
+    assert stats.kstest(ratio, np.vectorize(plain.cdf_ratio)).pvalue < 1e-3
+
+
 def test_new_flight_fill_is_student_t_with_the_flights_dof() -> None:
     """A population fitted from n flights predicts a new flight with a Student-t of n - 2
     (covariate line) or n - 1 degrees of freedom and scale tau sqrt(1 + leverage); the
