@@ -250,3 +250,36 @@ def require_flights() -> Path:
     from conftest import SHARED_DATA, require_path
 
     return require_path(SHARED_DATA / "flights" / "eoss" / "EOSS-322-22.csv")
+
+
+def test_predict_and_batch_outputs_keep_devices_links_and_modes(tmp_path: Path, capsys):
+    """Issue 9 item 1 through the commands themselves: ``predict --out`` to a device and
+    to a 0600 file behind a symlink, ``batch --out`` to a symlink."""
+    secret = tmp_path / "secret.csv"
+    secret.write_text("old\n")
+    secret.chmod(0o600)
+    link = tmp_path / "link.csv"
+    link.symlink_to(secret)
+    argv = ["predict", "--launch-latitude", "52.2", "--launch-longitude", "0.1"]
+    argv += ["--launch-datetime", "2026-05-01T00:00Z", "--format", "csv"]
+    outs = [link]
+    if ROOT:
+        null = tmp_path / "null"
+        os.mknod(null, 0o666 | stat.S_IFCHR, os.makedev(1, 3))
+        outs.append(null)
+    for out in outs:
+        assert cli.main([*argv, "--out", str(out)]) == 0, capsys.readouterr().err
+    assert link.is_symlink() and stat.S_IMODE(os.stat(secret).st_mode) == 0o600
+    assert secret.read_text().startswith("member,outcome,")
+    if ROOT:
+        assert stat.S_ISCHR(os.stat(tmp_path / "null").st_mode)
+    target = tmp_path / "rows.csv"
+    target.write_text("")
+    target.chmod(0o640)
+    blink = tmp_path / "batch.csv"
+    blink.symlink_to(target)
+    argv = ["batch", "--launch-latitude", "52.2", "--launch-longitude", "0.1"]
+    argv += ["--start", "2026-05-01T00:00Z", "--end", "2026-05-01T00:00Z", "--members", "1"]
+    assert cli.main([*argv, "--out", str(blink)]) == 0, capsys.readouterr().err
+    assert blink.is_symlink() and stat.S_IMODE(os.stat(target).st_mode) == 0o640
+    assert "52.2" in target.read_text()

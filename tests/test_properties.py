@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from datetime import datetime, timedelta
 from pathlib import Path
 
 import pytest
@@ -39,18 +40,29 @@ valid_flights = st.fixed_dictionaries(
         "max_flight_time": st.one_of(st.none(), st.floats(600.0, 30000.0)),
     }
 )
+# The float profile: float altitude above the launch [m], the float's length [s].
+floats = st.one_of(st.none(), st.tuples(st.floats(5000.0, 30000.0), st.integers(600, 30000)))
 
 
 @settings(
     max_examples=8, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
 )
-@given(valid_flights)
-def test_random_valid_predictions_are_finite_and_honest(tmp_path: Path, f: dict):
+@given(valid_flights, floats)
+def test_random_valid_predictions_are_finite_and_honest(
+    tmp_path: Path, f: dict, float_: tuple[float, int] | None
+):
     out = tmp_path / "p.json"
     argv = ["predict", "--launch-datetime", WHEN, "--out", str(out), "--format", "json"]
     for k, v in f.items():
-        if v is not None:
+        if v is not None and not (float_ and k in ("burst_altitude", "descent_rate")):
             argv += ["--" + k.replace("_", "-"), _num(v)]
+    if float_ is not None:
+        # The CLI refuses a stop before the float is reached (a named error): after it.
+        length_s = float_[0] / f["ascent_rate"] + float_[1]
+        float_ = (float_[0], math.ceil(length_s))
+        stop = datetime.fromisoformat(WHEN.replace("Z", "+00:00")) + timedelta(seconds=float_[1])
+        argv += ["--profile", "float", "--float-altitude", _num(float_[0] + f["launch_altitude"])]
+        argv += ["--stop-datetime", stop.strftime("%Y-%m-%dT%H:%M:%SZ")]
     with time_budget(VALID_BUDGET_S):
         assert cli.main(argv) == 0
     doc = json.loads(out.read_text())
@@ -60,7 +72,12 @@ def test_random_valid_predictions_are_finite_and_honest(tmp_path: Path, f: dict)
         assert all(x is not None and math.isfinite(x) for x in doc["trajectory"][key])
     end = doc["end"]
     assert -90.0 <= end["latitude"] <= 90.0 and math.isfinite(end["longitude"])
-    if doc["outcome"] == "landed":
+    if float_ is not None and doc["outcome"] == "float_ended":  # ended at the stop time
+        assert doc["landing"] in (None, end) and end["altitude"] == pytest.approx(
+            float_[0] + f["launch_altitude"], abs=1.0
+        )
+        assert times[-1] >= float_[1] - 1.0 or f["max_flight_time"] is not None
+    elif doc["outcome"] == "landed":
         ground = f["launch_altitude"]  # the ground defaults to the launch altitude
         assert doc["landing"]["altitude"] == pytest.approx(ground, abs=1.0)
     else:  # stopped in the air by the time bound: said so, no landing
