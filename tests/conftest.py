@@ -57,6 +57,7 @@ SLOW_FIRST = (
     "test_wind_readers.py",
     "test_stages.py",
     "test_server.py",
+    "test_server_abuse.py",
     "test_web_page.py",
     "test_properties.py",
     "test_fit.py",
