@@ -42,6 +42,7 @@ __all__ = [
     "EARTHS",
     "radii_m",
     "wrap_lon",
+    "mod_360",
     "enu_to_dlatlon_deg",
     "dlatlon_to_enu_m",
     "fold_pole",
@@ -95,10 +96,26 @@ def radii_m(lat_deg: Any, earth: str = "wgs84") -> tuple[Any, Any]:
     return m, n
 
 
+def mod_360(x_deg: Any) -> Any:
+    """``x_deg mod 360`` in [0, 360) [deg].
+
+    On JAX arrays without a floating-point remainder: XLA:CPU lowers ``jnp.mod`` to one
+    scalar ``fmod`` call per element (about 13 ns on these cores, against about 1 ns for
+    ``x - 360 floor(x / 360)``), and a flight step wraps longitudes several times. The
+    floor form is bitwise equal to ``jnp.mod(x, 360)`` for ``|x| < 720`` (the only
+    multiples of 360 it subtracts are exact there; tested), and in [0, 360) for any
+    finite ``x``. NumPy values use ``np.mod``.
+    """
+    xp = _xp(x_deg)
+    if xp is np:
+        return np.mod(x_deg, 360.0)
+    r = x_deg - 360.0 * xp.floor(x_deg / 360.0)
+    return xp.where(r >= 360.0, r - 360.0, xp.where(r < 0.0, r + 360.0, r))
+
+
 def wrap_lon(lon_deg: Any) -> Any:
     """Longitude [deg] wrapped to [-180, 180)."""
-    xp = _xp(lon_deg)
-    return xp.mod(lon_deg + 180.0, 360.0) - 180.0
+    return mod_360(lon_deg + 180.0) - 180.0
 
 
 def enu_to_dlatlon_deg(

@@ -23,6 +23,7 @@ import equinox as eqx
 import jax.numpy as jnp
 from jax import Array
 
+from habjax.geodesy import wrap_lon
 from habjax.vehicle import FloatRates, FreeBalloon, Rates, Vehicle
 from habjax.winds.base import WindField
 
@@ -202,7 +203,7 @@ class State(eqx.Module):
 
     @property
     def lon_deg(self) -> Array:
-        return jnp.mod(self.lon0_deg + self.dlon_deg + 180.0, 360.0) - 180.0
+        return wrap_lon(self.lon0_deg + self.dlon_deg)
 
 
 class FlightResult(eqx.Module):

@@ -159,3 +159,30 @@ def test_bbox_around_holds_the_circle():
     for bad in ((91.0, 0.0, 10.0), (0.0, 400.0, 10.0), (0.0, 0.0, 0.0), (0.0, 0.0, 3e4)):
         with pytest.raises(ValueError, match="latitude|longitude|radius"):
             g.bbox_around(*bad)
+
+
+@pytest.mark.parametrize("dtype", [np.float32, np.float64])
+def test_mod_360_is_bitwise_jnp_mod_where_the_engine_uses_it(dtype) -> None:
+    """The floor form (no scalar fmod call on XLA:CPU) equals ``jnp.mod(x, 360)`` bit for
+    bit for |x| < 720 (the sign of a zero aside), except where ``jnp.mod`` rounds a tiny negative x up to 360 itself
+    (then it is 0), and stays in [0, 360) for any finite x."""
+    rng = np.random.default_rng(0)
+    edges = np.array([0.0, -0.0, 360.0, -360.0, 719.9, -719.9, 1e-7, -1e-7, -1e-14, 359.99997])
+    x = np.concatenate([rng.uniform(-720.0, 720.0, 200_000), edges]).astype(dtype)
+    x = jnp.asarray(x)
+    fast = np.asarray(jax.jit(g.mod_360)(x))
+    ref = np.asarray(jax.jit(lambda v: jnp.mod(v, 360.0))(x))
+    assert fast.dtype == ref.dtype
+    at_360 = ref == 360.0
+    assert np.any(at_360) and np.all(fast[at_360] == 0.0)
+    assert np.array_equal(fast[~at_360], ref[~at_360])  # equal values (a zero's sign aside)
+    wrapped = np.asarray(jax.jit(g.wrap_lon)(x))
+    ref_w = np.asarray(jnp.mod(x + 180.0, 360.0) - 180.0)
+    same = ref_w < 180.0
+    assert np.array_equal(wrapped[same], ref_w[same]) and np.all(wrapped[~same] == -180.0)
+    big = jnp.asarray(rng.uniform(-1e7, 1e7, 100_000).astype(dtype))
+    out = np.asarray(jax.jit(g.mod_360)(big))
+    assert np.all((out >= 0.0) & (out < 360.0))
+    ref_big = np.mod(np.asarray(big, np.float64), 360.0)
+    diff = np.abs(out - ref_big)
+    assert np.all(np.minimum(diff, 360.0 - diff) < 1e-9 * 1e7 * 10)

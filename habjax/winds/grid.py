@@ -39,6 +39,7 @@ from jax import Array, lax
 from jax.typing import ArrayLike
 
 from habjax.atmosphere import G0_M_S2, R_AIR_J_KG_K, standard_atmosphere
+from habjax.geodesy import mod_360
 from habjax.winds.base import WindField, WindSample
 
 __all__ = ["GridWind", "WindDataError", "grid_from_pressure_levels", "profile_wind"]
@@ -194,7 +195,7 @@ class GridWind(WindField):
         if nx == 1:
             ix, wx, in_x = _axis_cell(lon, self.lon0_deg, self.dlon_deg, 1)
         else:
-            rel = jnp.mod(lon - self.lon0_deg, 360.0)
+            rel = mod_360(lon - self.lon0_deg)
             if self.global_lon:
                 f = jnp.clip(rel / self.dlon_deg, 0.0, float(nx) - 1e-3)
                 i0 = jnp.floor(f)
