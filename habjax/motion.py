@@ -8,18 +8,25 @@ applies the stage's terminator; the integrator is described in :mod:`habjax.inte
 
 from __future__ import annotations
 
+import functools
 import math
 
+import jax
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from habjax import balloon as bmod
 from habjax import drag, parachute, turbulence
 from habjax import forces as fmod
 from habjax.atmosphere import (
+    EARTH_RADIUS_US76_M,
     G0_M_S2,
+    MAX_ALTITUDE_M,
+    MIN_ALTITUDE_M,
     R_AIR_J_KG_K,
     air_properties,
+    geometric_height,
     gravity,
     nasa_glenn_density,
     standard_atmosphere,
@@ -31,6 +38,7 @@ from habjax.vehicle import FloatRates, FreeBalloon, Rates
 
 __all__ = [
     "descent_rate",
+    "descent_factor",
     "wind_time",
     "start_vz",
     "constant_rate_motion",
@@ -42,19 +50,64 @@ RHO_SEA_LEVEL_KG_M3 = 1.225  # US76 sea-level density, the reference of descent 
 TAWHIRI_DESCENT_FACTOR = 1.1045  # Tawhiri models.py make_drag_descent [sqrt(kg/m^3)]
 
 
-def descent_rate(descent_rate_sl_m_s: Array, alt_m: Array, density_model: str = "us76") -> Array:
-    """Descent speed [m/s] at ``alt_m``: the sea-level rate times ``sqrt(rho0 / rho)``.
+def descent_factor(alt_m: Array, density_model: str = "us76") -> Array:
+    """The constant-rate descent's altitude factor: descent speed over sea-level rate.
 
-    The "standard profile" of CUSF Tawhiri (``make_drag_descent``). ``density_model``
-    ``"us76"`` (default) uses the US Standard Atmosphere 1976 with rho0 = 1.225 kg/m^3;
-    ``"tawhiri"`` uses Tawhiri's own choice, NASA Glenn's density fit with
-    ``v = 1.1045 v0 / sqrt(rho)`` (rho0 = 1.1045^2 = 1.2199 kg/m^3), for like-for-like
-    comparisons.
+    The "standard profile" of CUSF Tawhiri (``make_drag_descent``): ``sqrt(rho0 / rho)``.
+    ``density_model`` ``"us76"`` (default) uses the US Standard Atmosphere 1976 with
+    rho0 = 1.225 kg/m^3; ``"tawhiri"`` uses Tawhiri's own choice, NASA Glenn's density fit
+    with ``1.1045 / sqrt(rho)`` (rho0 = 1.1045^2 = 1.2199 kg/m^3), for like-for-like
+    comparisons. Evaluated from the atmosphere itself: the reference that
+    :func:`descent_rate`'s table is built from and tested against.
     """
     if density_model == "tawhiri":
-        return descent_rate_sl_m_s * TAWHIRI_DESCENT_FACTOR / jnp.sqrt(nasa_glenn_density(alt_m))
-    rho = standard_atmosphere(alt_m).density
-    return descent_rate_sl_m_s * jnp.sqrt(RHO_SEA_LEVEL_KG_M3 / rho)
+        return TAWHIRI_DESCENT_FACTOR / jnp.sqrt(nasa_glenn_density(alt_m))
+    return jnp.sqrt(RHO_SEA_LEVEL_KG_M3 / standard_atmosphere(alt_m).density)
+
+
+# The descent factor tabulated once, every 50 m over the atmosphere's altitude range
+# (outside it US76 holds its end values, and so does the table). The flight step looks
+# it up twice per step: a two-value gather and one blend, where evaluating US76 costs a
+# 7-layer select chain, a ``pow`` (a scalar libm call on XLA:CPU, ~14 ns an element) and
+# an ``exp`` (benchmarks/PROFILE.md). The US76 table is laid out in geopotential height,
+# so that its layer edges (11, 20, 32, 47, 51, 71 km') are nodes; NASA Glenn's fit in
+# geometric altitude (edges 11 and 25 km). Linear interpolation of the smooth factor
+# (~exp(z / 2H)) is within 3e-6 of it (tested), which moves a 30 km descent by
+# milliseconds; the one exception is NASA Glenn's own 1.6 % pressure jump at 25 km,
+# blended over the 50 m above it.
+FACTOR_DZ_M = 50.0
+_FACTOR_H0_M = {"us76": -5050.0, "tawhiri": MIN_ALTITUDE_M}  # first node [m' / m]
+_FACTOR_N = int(round((MAX_ALTITUDE_M - MIN_ALTITUDE_M) / FACTOR_DZ_M)) + 2
+
+
+def _factor_coordinate(alt_m: Array, density_model: str) -> Array:
+    """The table's abscissa: geopotential height [m'] (US76) or the altitude [m]."""
+    if density_model == "tawhiri":
+        return alt_m
+    return EARTH_RADIUS_US76_M * alt_m / (EARTH_RADIUS_US76_M + alt_m)
+
+
+@functools.cache
+def _factor_table(density_model: str, x64: bool) -> np.ndarray:
+    h = _FACTOR_H0_M[density_model] + FACTOR_DZ_M * np.arange(_FACTOR_N)
+    with jax.ensure_compile_time_eval():  # constants, even when first called in a trace
+        z = jnp.asarray(h) if density_model == "tawhiri" else geometric_height(h)
+        return np.asarray(descent_factor(z, density_model), np.float64)
+
+
+def descent_rate(descent_rate_sl_m_s: Array, alt_m: Array, density_model: str = "us76") -> Array:
+    """Descent speed [m/s] at ``alt_m`` [m]: the sea-level rate times
+    :func:`descent_factor`, linearly interpolated in its 50 m table."""
+    alt = jnp.asarray(alt_m)
+    dtype = jnp.result_type(alt.dtype, jnp.float32)
+    table = jnp.asarray(_factor_table(density_model, jax.config.jax_enable_x64), dtype)
+    h = _factor_coordinate(alt, density_model)
+    f = (h - _FACTOR_H0_M[density_model]) * (1.0 / FACTOR_DZ_M)
+    f = jnp.clip(f, 0.0, float(_FACTOR_N - 1))
+    i0 = jnp.minimum(jnp.floor(f), float(_FACTOR_N - 2))
+    w = f - i0
+    i = i0.astype(jnp.int32)
+    return descent_rate_sl_m_s * (table[i] + w * (table[i + 1] - table[i]))
 
 
 def _phis(z: Array) -> tuple[Array, Array]:

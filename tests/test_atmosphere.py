@@ -194,3 +194,22 @@ def test_vmap_equals_loop_and_no_retrace():
     assert len(traces) == 1  # traced once for the scalar shape, never again for new values
     batched = np.asarray(jax.vmap(standard_atmosphere)(jnp.asarray(z)).density)
     np.testing.assert_allclose(batched, looped, rtol=1e-13)
+
+
+@pytest.mark.parametrize("model", ["us76", "tawhiri"])
+def test_tabulated_descent_factor_matches_the_atmosphere(model):
+    """The constant-rate descent's 50 m table against the atmosphere it tabulates:
+    within 3e-6 below 84 km (US76 layer edges are nodes of its geopotential table);
+    NASA Glenn's fit is discontinuous at 11 and 25 km, blended over the 50 m above."""
+    from habjax.motion import descent_factor, descent_rate
+
+    z = np.linspace(-4900.0, 84000.0, 200_001)
+    if model == "tawhiri":
+        z = z[~(((z > 11000.0) & (z < 11050.0)) | ((z > 25000.0) & (z < 25050.0)))]
+    exact = np.asarray(descent_factor(jnp.asarray(z), model))
+    tab = np.asarray(jax.jit(lambda a: descent_rate(1.0, a, model))(jnp.asarray(z)))
+    assert np.max(np.abs(tab / exact - 1.0)) < 3e-6
+    # The exact factor itself is the published law: sqrt(1.225 / rho) of US76.
+    if model == "us76":
+        rho = np.asarray(standard_atmosphere(jnp.asarray(z)).density)
+        np.testing.assert_allclose(exact, np.sqrt(1.225 / rho), rtol=1e-14)
