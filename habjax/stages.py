@@ -4,9 +4,10 @@ As in CUSF Tawhiri's ``models.py`` (``make_linear_model`` of (model, terminator)
 a flight is a chain of stages: ascent, float, descent. A :class:`Stage` names the phase
 the vehicle flies in (its motion: :func:`habjax.integrate.step`), the terminator that
 ends it and the phase that follows. A terminator is a pure function of the step
-(:class:`StepEnd`) returning ``(hit, fraction)``: whether the event happens inside the
-step and at which fraction of it (linear interpolation of the crossing), so the step
-ends exactly on the event. The chains, by vehicle type (:mod:`habjax.vehicle`):
+(:class:`StepEnd`) returning a :class:`Crossing`: whether the event happens inside the
+step and where (the fraction ``num / den`` of it: linear interpolation of the
+crossing), so the step ends exactly on the event. The chains, by vehicle type
+(:mod:`habjax.vehicle`):
 
 ============  ===================================  ====================  ===================
 vehicle       ascent ends on                       float ends on         descent ends on
@@ -37,6 +38,7 @@ from habjax.vehicle import FloatRates, FreeBalloon, Rates, Vehicle
 
 __all__ = [
     "StepEnd",
+    "Crossing",
     "Stage",
     "Terminator",
     "burst_altitude",
@@ -64,7 +66,16 @@ class StepEnd(NamedTuple):
     ground_deferred: bool  # static: a ground function; the landing is located later
 
 
-Terminator = Callable[[StepEnd], tuple[Array, Array]]
+class Crossing(NamedTuple):
+    """A terminator's event over one step: ``hit`` (it happens inside the step) at the
+    fraction ``fraction(num, den)`` of the step."""
+
+    hit: Array
+    num: Array
+    den: Array
+
+
+Terminator = Callable[[StepEnd], Crossing]
 
 
 def fraction(num: Array, den: Array) -> Array:
@@ -75,48 +86,49 @@ def fraction(num: Array, den: Array) -> Array:
     return jnp.clip(jnp.where(jnp.abs(den) > 1e-12, num / den_safe, 1.0), 0.0, 1.0)
 
 
-def _altitude_reached(top_m: Array, s: StepEnd) -> tuple[Array, Array]:
-    return s.alt1_m >= top_m, fraction(top_m - s.alt0_m, s.dalt_m)
+def _altitude_reached(top_m: Array, s: StepEnd) -> Crossing:
+    return Crossing(s.alt1_m >= top_m, top_m - s.alt0_m, s.dalt_m)
 
 
-def burst_altitude(s: StepEnd) -> tuple[Array, Array]:
+def burst_altitude(s: StepEnd) -> Crossing:
     """The vehicle's burst altitude is reached (:class:`Rates`)."""
     v = s.params.vehicle
     assert isinstance(v, Rates)
     return _altitude_reached(v.burst_alt_m, s)
 
 
-def float_altitude(s: StepEnd) -> tuple[Array, Array]:
+def float_altitude(s: StepEnd) -> Crossing:
     """The float altitude is reached (:class:`FloatRates`)."""
     v = s.params.vehicle
     assert isinstance(v, FloatRates)
     return _altitude_reached(v.float_alt_m, s)
 
 
-def burst_diameter(s: StepEnd) -> tuple[Array, Array]:
+def burst_diameter(s: StepEnd) -> Crossing:
     """The balloon's diameter reaches its burst diameter (:class:`FreeBalloon`)."""
     v = s.params.vehicle
     assert isinstance(v, FreeBalloon)
     d_burst = v.balloon.burst_diameter_m
-    return s.diameter1_m >= d_burst, fraction(
-        d_burst - s.diameter0_m, s.diameter1_m - s.diameter0_m
+    return Crossing(
+        s.diameter1_m >= d_burst, d_burst - s.diameter0_m, s.diameter1_m - s.diameter0_m
     )
 
 
-def stop_time(s: StepEnd) -> tuple[Array, Array]:
+def stop_time(s: StepEnd) -> Crossing:
     """The float's stop time ``Params.float_stop_s`` (seconds after launch) is reached."""
     stop = s.params.float_stop_s
-    return s.t1_s >= stop, fraction(stop - s.t0_s, s.t1_s - s.t0_s)
+    return Crossing(s.t1_s >= stop, stop - s.t0_s, s.t1_s - s.t0_s)
 
 
-def ground(s: StepEnd) -> tuple[Array, Array]:
+def ground(s: StepEnd) -> Crossing:
     """The vehicle meets the ground. Flat ground: the exact crossing. A ground function
     (terrain): the whole step, located after the loop by
     :func:`habjax.integrate.settle_landing` (a root search along the landing step)."""
     hit = s.alt1_m <= s.ground1_m
     if s.ground_deferred:
-        return hit, jnp.ones_like(s.alt1_m)
-    return hit, fraction(s.alt0_m - s.ground1_m, s.alt0_m - s.alt1_m)
+        one = jnp.ones_like(s.alt1_m)
+        return Crossing(hit, one, one)  # fraction 1: the whole step
+    return Crossing(hit, s.alt0_m - s.ground1_m, s.alt0_m - s.alt1_m)
 
 
 class Stage(NamedTuple):
@@ -142,17 +154,22 @@ def stages(vehicle: Vehicle) -> tuple[Stage, ...]:
 def end_of_step(phase: Array, s: StepEnd) -> tuple[Array, Array, Array]:
     """``(hit, fraction, next_phase)`` of a member in ``phase`` over the step ``s``.
 
-    Every stage's terminator is evaluated and the member's own is selected (one member
-    is in one phase; under ``vmap`` the phase is a traced value).
+    Every stage's terminator is evaluated (one member is in one phase; under ``vmap``
+    the phase is a traced value) and the member's own crossing is selected before the
+    one division of :func:`fraction`: XLA copies this event logic into each of the
+    step's ~15 outputs, so its cost counts many times over (benchmarks/PROFILE.md).
     """
     hit = jnp.zeros((), bool)
-    frac = jnp.ones_like(s.alt1_m)
+    one = jnp.ones_like(s.alt1_m)
+    num, den = one, one
     nxt = phase
     for stage in stages(s.params.vehicle):
         here = phase == stage.phase
-        h, f = stage.until(s)
-        h = here & h
+        c = stage.until(s)
+        h = here & c.hit
         hit = hit | h
-        frac = jnp.where(h, f, frac)
+        num = jnp.where(here, c.num, num)
+        den = jnp.where(here, c.den, den)
         nxt = jnp.where(h, stage.then, nxt)
+    frac = jnp.where(hit, fraction(num, den), one)
     return hit, frac, nxt.astype(jnp.int32)
