@@ -199,13 +199,18 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
         params, state.t_s, t1, state.alt_m, alt1, disp[2], ground1, d0, d1, deferred
     )
     hit, frac, phase_n = stages.end_of_step(phase, end)
+    # Materialised once: XLA would otherwise copy the event logic into each of the
+    # step's outputs (benchmarks/PROFILE.md).
+    hit, frac, phase_n, active = lax.optimization_barrier((hit, frac, phase_n, active))
 
-    pos, comp = _kahan_add(
-        jnp.stack([state.dlat_deg, state.dlon_deg, state.alt_m]),
-        state.pos_comp,
-        frac * jnp.stack([dlat, dlon, disp[2]]),
+    # Per component (scalars under vmap: (N,) arrays), stacked only into the State.
+    (dlat_n, c_lat), (dlon_n, c_lon), (alt_n, c_alt) = (
+        _kahan_add(total, state.pos_comp[i], frac * inc)
+        for i, (total, inc) in enumerate(
+            ((state.dlat_deg, dlat), (state.dlon_deg, dlon), (state.alt_m, disp[2]))
+        )
     )
-    dlat_n, dlon_n, alt_n = pos[0], pos[1], pos[2]
+    comp = jnp.stack([c_lat, c_lon, c_alt])
     lat_n, _, folded = fold_pole(state.lat0_deg + dlat_n, state.lon0_deg)
     dlat_n = jnp.where(folded, lat_n - state.lat0_deg, dlat_n)
     dlon_n = jnp.where(folded, dlon_n + 180.0, dlon_n)
