@@ -100,7 +100,9 @@ def descent_rate(descent_rate_sl_m_s: Array, alt_m: Array, density_model: str = 
     :func:`descent_factor`, linearly interpolated in its 50 m table."""
     alt = jnp.asarray(alt_m)
     dtype = jnp.result_type(alt.dtype, jnp.float32)
-    table = jnp.asarray(_factor_table(density_model, jax.config.jax_enable_x64), dtype)
+    table = jnp.asarray(
+        _factor_table(density_model, bool(jax.config.read("jax_enable_x64"))), dtype
+    )
     h = _factor_coordinate(alt, density_model)
     f = (h - _FACTOR_H0_M[density_model]) * (1.0 / FACTOR_DZ_M)
     f = jnp.clip(f, 0.0, float(_FACTOR_N - 1))

@@ -163,9 +163,9 @@ def test_bbox_around_holds_the_circle():
 
 @pytest.mark.parametrize("dtype", [np.float32, np.float64])
 def test_mod_360_is_bitwise_jnp_mod_where_the_engine_uses_it(dtype) -> None:
-    """The floor form (no scalar fmod call on XLA:CPU) equals ``jnp.mod(x, 360)`` bit for
-    bit for |x| < 720 (the sign of a zero aside), except where ``jnp.mod`` rounds a tiny negative x up to 360 itself
-    (then it is 0), and stays in [0, 360) for any finite x."""
+    """The floor form (no scalar fmod call on XLA:CPU) equals ``jnp.mod(x, 360)`` for
+    |x| < 720 (the sign of a zero aside), except where ``jnp.mod`` rounds a tiny negative
+    x up to 360 itself (then it is 0), and stays in [0, 360) for any finite x."""
     rng = np.random.default_rng(0)
     edges = np.array([0.0, -0.0, 360.0, -360.0, 719.9, -719.9, 1e-7, -1e-7, -1e-14, 359.99997])
     x = np.concatenate([rng.uniform(-720.0, 720.0, 200_000), edges]).astype(dtype)
