@@ -21,9 +21,10 @@ priming run first, in a temporary ``HABJAX_CACHE_DIR``), and marks ``time.perf_c
 * ``render``: the JSON (or PNG) text; ``write``: to stdout;
 * ``exit``: from the command's return to the parent seeing the process end.
 
-The phases are measured in-process (the command's functions wrapped, nothing else
-changed); the child imports the engine before parsing, where the CLI imports it while
-parsing, so the order differs, not the work. Each phase is reported as its minimum and
+The phases are measured in-process (the command's functions wrapped, the collector
+paused as ``habjax.cli.main`` does, nothing else changed); the child imports the
+engine before parsing, where the CLI imports it while parsing, so the order differs,
+not the work. Each phase is reported as its minimum and
 median over the repeats, wall time and CPU time (every thread: ``time.process_time``
 in the child, ``getrusage`` of the whole child for the total; on these shared 2-core
 machines the CPU time moves much less with the load than the wall time), with the whole
@@ -60,6 +61,9 @@ import os, sys, time
 marks = [("interpreter", time.perf_counter(), time.process_time())]
 def mark(name):
     marks.append((name, time.perf_counter(), time.process_time()))
+import habjax.startup
+if hasattr(habjax.startup, "pause_gc"):  # as habjax.cli.main does
+    habjax.startup.pause_gc()
 import habjax.cli as cli
 mark("import_cli")
 import numpy
