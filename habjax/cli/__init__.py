@@ -101,7 +101,9 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     Called as the program (``argv`` None: the ``habjax`` script, ``python -m
     habjax.cli``) it ends the process itself once the command is done
-    (:func:`habjax.startup.exit_process`: the interpreter's teardown skipped)."""
+    (:func:`habjax.startup.exit_process`: the interpreter's teardown skipped), and keeps
+    the garbage collector paused until the command's modules are imported
+    (:func:`habjax.startup.pause_gc`)."""
     if argv is None:
         from habjax.startup import exit_process, pause_gc
 
