@@ -43,7 +43,7 @@ from jax import Array, lax
 from habjax import balloon as bmod
 from habjax import stages, turbulence
 from habjax.geodesy import enu_to_dlatlon_deg, fold_pole, wrap_lon
-from habjax.ground_lookup import ground_bound_m, ground_when_near
+from habjax.ground_lookup import ground_bound, ground_when_near
 from habjax.motion import (
     RHO_SEA_LEVEL_KG_M3,
     SUBSTEP_S,
@@ -187,11 +187,11 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     lat1 = jnp.clip(state.lat_deg + dlat, -90.0, 90.0)
     lon1 = wrap_lon(state.lon_deg + dlon)
     active = (phase != LANDED) & (state.t_s < params.max_flight_time_s)
-    if env.ground_fn is not None and env.ground_max_m is not None:
-        # Only a member in descent whose step ends at or below the highest ground can
-        # land: the chunk's lookup is skipped while none can (habjax.ground_lookup).
-        need = active & (phase == DESCENT) & (alt1 <= env.ground_max_m)
-        ground1 = ground_when_near(env.ground_fn, env.ground_max_m, need, lat1, lon1)
+    if env.ground_fn is not None and env.ground_bound is not None:
+        # Only a member in descent whose step ends at or below the ground's bound around
+        # it can land: only those are looked up (habjax.ground_lookup).
+        desc = active & (phase == DESCENT)
+        ground1 = ground_when_near(env.ground_fn, env.ground_bound, desc, alt1, lat1, lon1)
     else:
         ground1 = env.ground(params, lat1, lon1)
     deferred = env.ground_fn is not None
@@ -444,12 +444,12 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
         return _result(settle_landing(final, params, env, cfg), params, traj)
 
     n_blocks = -(-n_steps // _BLOCK_STEPS)
-    if env.ground_fn is not None and env.ground_max_m is None:
-        # Once, outside the loop (unbatched under vmap): the highest ground, so the
+    if env.ground_fn is not None and env.ground_bound is None:
+        # Once, outside the loop (unbatched under vmap): the ground's bounds, so the
         # step looks the ground up only near it.
-        top = ground_bound_m(env.ground_fn)
-        if top is not None:
-            env = dataclasses.replace(env, ground_max_m=top)
+        bound = ground_bound(env.ground_fn)
+        if bound is not None:
+            env = dataclasses.replace(env, ground_bound=bound)
 
     def one_loop(s: State, _: None) -> tuple[State, None]:
         return step(s, params, env, cfg), None

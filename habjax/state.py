@@ -18,6 +18,7 @@ sub-second resolution (never absolute POSIX seconds in float32, which resolve 12
 from __future__ import annotations
 
 from collections.abc import Callable
+from typing import Any
 
 import equinox as eqx
 import jax.numpy as jnp
@@ -153,10 +154,10 @@ class Env(eqx.Module):
 
     wind: WindField
     ground_fn: Callable[[Array, Array], Array] | None = None
-    # The highest height [m] ``ground_fn`` returns (None: unknown). Set by the engine's
-    # loop (:func:`habjax.integrate.simulate`) so that the ground is looked up only
-    # while some member can reach it (:mod:`habjax.ground_lookup`).
-    ground_max_m: Array | None = None
+    # Upper bounds [m] of ``ground_fn`` (a habjax.ground_lookup.GroundBound; None:
+    # unknown). Set by the engine's loop (:func:`habjax.integrate.simulate`) so that the
+    # ground is looked up only for members that can reach it (:mod:`habjax.ground_lookup`).
+    ground_bound: Any = None
 
     def ground(self, params: Params, lat_deg: Array, lon_deg: Array) -> Array:
         if self.ground_fn is None:

@@ -310,28 +310,57 @@ def test_terrain_is_a_traced_leaf(jb_terrain, dem_dir):
 
 
 def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain, jb):
-    """Issue 12: under vmap the DEM lookup runs only while some member in descent is at
-    or below the chain's highest height (``habjax.ground_lookup``). The bound is that
-    height (DEM and fallback nodes), and a 256-member ensemble on the DEM lands where
-    the same DEM behind a plain function (no bound: looked up at every step) lands, to
-    rounding (the two programs compile apart)."""
+    """Issue 12: under vmap the DEM lookup runs only for members in descent at or below
+    the ground's bound in the box of the descending members (``habjax.ground_lookup``),
+    The bounds hold (every lookup at or below
+    them), the box bound is the DEM's and the nearby orog's, not Tibet's, and a
+    256-member ensemble on the DEM lands where the same DEM behind a plain function (no
+    bound: looked up at every step) lands, to rounding (the programs compile apart)."""
     import jax
 
     from habjax import ensemble
-    from habjax.ground_lookup import ground_bound_m, ground_when_near
+    from habjax.ground_lookup import ground_bound, ground_bound_m, ground_when_near
 
+    orog = np.asarray(jb_terrain.fallback.heights_m)
     top = float(ground_bound_m(jb_terrain))
-    assert top == pytest.approx(
-        max(float(np.nanmax(jb["z"])), float(np.nanmax(np.asarray(jb_terrain.fallback.heights_m))))
-    )
+    assert top == pytest.approx(max(float(np.nanmax(jb["z"])), float(np.nanmax(orog))))
     assert ground_bound_m(lambda lat, lon: lat) is None
-    lat = jnp.asarray(jb["lat"][[10, 200]], jnp.float32)
-    lon = jnp.asarray(jb["lon"][[10, 300]], jnp.float32)
-    look = jax.vmap(lambda n, a, b: ground_when_near(jb_terrain, jnp.float32(top), n, a, b))
-    far = look(jnp.array([False, False]), lat, lon)
-    near = look(jnp.array([False, True]), lat, lon)
-    np.testing.assert_array_equal(np.asarray(far), [top, top])
-    np.testing.assert_allclose(np.asarray(near), np.asarray(jax.vmap(jb_terrain)(lat, lon)))
+    bound = ground_bound(jb_terrain)
+    rng = np.random.default_rng(5)
+    for _ in range(20):  # random boxes, in and around the DEM and across the globe
+        c_lat, c_lon = rng.uniform(-80, 80), rng.uniform(-180, 180)
+        if rng.uniform() < 0.5:
+            c_lat, c_lon = rng.uniform(36.3, 36.9), rng.uniform(-84.6, -83.9)
+        half = rng.uniform(0.001, 3.0, 2)
+        lat = jnp.asarray(c_lat + rng.uniform(-1, 1, 400) * half[0], jnp.float32)
+        lon = jnp.asarray(c_lon + rng.uniform(-1, 1, 400) * half[1], jnp.float32)
+        lon = jnp.where(lon >= 180.0, lon - 360.0, jnp.where(lon < -180.0, lon + 360.0, lon))
+        box = bound.in_box(lat.min(), lat.max(), lon.min(), lon.max())
+        assert float(jnp.max(jax.vmap(jb_terrain)(lat, lon))) <= float(box) <= top
+    near_dem = float(bound.in_box(36.5, 36.6, -84.3, -84.2))
+    inside = np.ix_(
+        (jb["lat"] >= 36.5) & (jb["lat"] <= 36.6), (jb["lon"] >= -84.3) & (jb["lon"] <= -84.2)
+    )
+    assert float(np.nanmax(jb["z"][inside])) <= near_dem < 1500.0 < top
+    # Member 1 of 8 in descent below the bound: the chunk is looked up; the others keep
+    # their ground or get the bound, below them either way.
+    pts_lat = jnp.asarray(jb["lat"][np.arange(8) * 40 + 10], jnp.float32)
+    pts_lon = jnp.asarray(jb["lon"][np.arange(8) * 45 + 20], jnp.float32)
+    look = jax.vmap(lambda d, z, a, b: ground_when_near(jb_terrain, bound, d, z, a, b))
+    direct = np.asarray(jax.vmap(jb_terrain)(pts_lat, pts_lon))
+    desc = jnp.ones(8, bool)
+    far = np.asarray(look(desc, jnp.full(8, 1e5, jnp.float32), pts_lat, pts_lon))
+    np.testing.assert_array_equal(far, np.full(8, top, np.float32))
+    for low in ([1], [0, 2, 3, 5, 7]):
+        alt = jnp.full(8, 1e4, jnp.float32).at[jnp.asarray(low)].set(0.0)
+        got = np.asarray(look(desc, alt, pts_lat, pts_lon))
+        np.testing.assert_allclose(got[low], direct[low], rtol=1e-6)
+        rest = np.setdiff1d(np.arange(8), low)
+        assert np.all(got[rest] >= direct[rest] - 1e-3) and np.all(got[rest] < 1e4)
+    one = ground_when_near(
+        jb_terrain, bound, jnp.bool_(True), jnp.float32(0.0), pts_lat[3], pts_lon[3]
+    )
+    assert float(one) == pytest.approx(float(direct[3]), rel=1e-6)
 
     def run(ground):
         b = build(Launch(*JB_LAUNCH, 300.0, T0), JB_FLIGHT, gfs, dt_s=60.0, ground_fn=ground)
