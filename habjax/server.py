@@ -59,6 +59,7 @@ from fastapi.responses import JSONResponse
 
 from habjax.server_core import Batcher, ServerLimits, ServerState, busy, metadata
 from habjax.server_engine import FlightOut, FlightRow
+from habjax.server_json import dumps
 from habjax.server_tawhiri import (
     APIError,
     filename,
@@ -81,8 +82,7 @@ __all__ = [
 
 log = logging.getLogger("habjax.server")
 
-#: Trajectory datetimes are naive UTC: written as RFC 3339 with a "Z".
-_ORJSON = orjson.OPT_SERIALIZE_NUMPY | orjson.OPT_NAIVE_UTC | orjson.OPT_UTC_Z
+_JSON_TYPE = (b"content-type", b"application/json")
 _CORS = [(b"access-control-allow-origin", b"*")]
 
 #: (status, headers, body) of an HTTP answer.
@@ -90,7 +90,7 @@ Answer = tuple[int, list[tuple[bytes, bytes]], bytes]
 
 
 def _json(doc: Any, status: int = 200) -> Answer:
-    return status, [(b"content-type", b"application/json")], orjson.dumps(doc, option=_ORJSON)
+    return status, [_JSON_TYPE], dumps(doc)
 
 
 def _error(err: APIError, start: float) -> Answer:
@@ -174,6 +174,8 @@ class _Handlers:
             if "members" in req or "vehicle" in req:  # flown outside the batcher
                 return _render(await self.ensemble(req, start), req["format"])
             (out,) = await self.fly([srv.row(req)])
+            if req["format"] == "json":
+                return 200, [_JSON_TYPE], srv.body_json(req, out, start)
             return _render(srv.body(req, out, start), req["format"])
         except APIError as err:
             return _error(err, start)
@@ -215,14 +217,17 @@ class _Handlers:
             # Items with a learned vehicle fly its physics, one at a time, off the batcher.
             own = [r for r in parsed if isinstance(r, dict) and "vehicle" in r]
             flown = iter(await self.vehicle_items(own, start) if own else [])
-            docs: list[Any] = []
+            docs: list[bytes] = []
             for r in parsed:
+                if isinstance(r, dict) and "vehicle" not in r:
+                    docs.append(srv.body_json(r, next(outs), start))
+                    continue
                 if isinstance(r, dict):
-                    r = next(flown) if "vehicle" in r else srv.body(r, next(outs), start)
+                    r = next(flown)
                 if isinstance(r, APIError):
                     r = {"error": {"type": r.type, "description": r.description}}
-                docs.append(r)
-            return _json(docs)
+                docs.append(dumps(r))
+            return 200, [_JSON_TYPE], b"[" + b",".join(docs) + b"]"
         except APIError as err:
             return _error(err, start)
 

@@ -20,6 +20,7 @@ import numpy as np
 from habjax.inputs import InputError
 from habjax.io.formats import jsonable
 from habjax.server_engine import BatchEngine, FlightOut, FlightRow
+from habjax.server_json import document_json
 from habjax.server_tawhiri import (
     LATEST_DATASET,
     PROFILE_FLOAT,
@@ -27,6 +28,7 @@ from habjax.server_tawhiri import (
     APIError,
     Domain,
     clip_to_winds,
+    datetimes,
     input_error,
     iso,
     parse_request,
@@ -449,16 +451,35 @@ class ServerState:
         return out
 
     def body(self, req: dict[str, Any], out: FlightOut, start: float) -> dict[str, Any]:
+        """Tawhiri's response to ``req`` (flown as ``out``) as a dict (csv, kml; the
+        JSON answers are :meth:`body_json`, the same document as bytes)."""
+        head, out, tail = self._answer(req, out, start)
+        return head | {"prediction": stages(out)} | tail
+
+    def body_json(self, req: dict[str, Any], out: FlightOut, start: float) -> bytes:
+        """:meth:`body` as JSON bytes, written from the flight's arrays
+        (:func:`habjax.server_json.document_json`: no dict per point)."""
+        return document_json(*self._answer(req, out, start))
+
+    def _answer(
+        self, req: dict[str, Any], out: FlightOut, start: float
+    ) -> tuple[dict[str, Any], FlightOut, dict[str, Any]]:
+        """The response around the trajectory: the keys before ``prediction``, the
+        flight cut to the wind data, and the keys after it."""
         served = self._served_of(req)
         out, left = clip_to_winds(out, served.domain)
-        doc: dict[str, Any] = {"request": self.echo(req), "prediction": stages(out)}
+        tail: dict[str, Any] = {}
         if out.row.profile == "reverse":
             # The fork reports the request time here; this is the estimated launch time.
-            site = doc["prediction"][-1]["trajectory"][-1]
-            doc["launch_estimate"] = {k: site[k] for k in ("latitude", "longitude", "altitude")}
-            doc["launch_estimate"]["datetime"] = site["datetime"]  # naive UTC, written with Z
-        doc["metadata"] = metadata(start) | served.winds_meta(req["launch_datetime"])
-        doc["warnings"] = warnings(out, served.domain, left)
+            tail["launch_estimate"] = {
+                "latitude": float(out.lat_deg[-1]),
+                "longitude": float(out.lon_deg[-1] % 360.0),
+                "altitude": float(out.alt_m[-1]),
+                # naive UTC, written with Z
+                "datetime": datetimes(out.row.launch_posix_s + out.t_s[-1:])[0],
+            }
+        tail["metadata"] = metadata(start) | served.winds_meta(req["launch_datetime"])
+        tail["warnings"] = warnings(out, served.domain, left)
         reached = bool(out.ended and out.row.profile != "float")
         if self.terrain is not None:
             model = "terrain"
@@ -466,12 +487,12 @@ class ServerState:
         else:
             model = "constant" if "ground_altitude" in req else "sea_level"
             ground = float(out.row.ground_alt_m)
-        doc["ground"] = {"model": model, "altitude": ground, "reached": reached}
+        tail["ground"] = {"model": model, "altitude": ground, "reached": reached}
         if self.terrain is not None and reached:
             # Off the DEM the landing is on the fallback (forecast orog or 0 m): flagged.
             lat, lon = np.asarray([out.lat_deg[-1]]), np.asarray([out.lon_deg[-1]])
-            doc["ground"]["outside_terrain"] = not bool(self.terrain.covers(lat, lon)[0])
-        return doc
+            tail["ground"]["outside_terrain"] = not bool(self.terrain.covers(lat, lon)[0])
+        return {"request": self.echo(req)}, out, tail
 
     def _unbatched_flight(self, req: dict[str, Any]) -> tuple[Any, Any, float]:
         """The :class:`~habjax.prediction.Launch`, :class:`~habjax.prediction.Flight` and

@@ -441,29 +441,36 @@ class BatchEngine:
                 t, lat, lon, alt, phase = (b.T for b in bufs)
             else:
                 (t, lat, lon, alt, phase), last, left = self._fly(profile, packed)
+        n_rows = len(rows)
+        last = np.asarray(last[:n_rows], np.int64)
+        # Per row, at once: the split (first point past the ascent, or first float point),
+        # whether it ended (landed), as float64 columns (views of one array each).
+        ph = phase[:n_rows]
+        width = ph.shape[1]
+        valid = np.arange(width)[None, :] <= last[:, None]
+        hit = (ph == FLOAT) if profile == "float" else (ph != ASCENT)
+        hit &= valid
+        has = hit.any(axis=1)
+        first = hit.argmax(axis=1)
+        ended = ph[np.arange(n_rows), last] == LANDED
+        t, lat, lon, alt = (np.asarray(c[:n_rows], np.float64) for c in (t, lat, lon, alt))
         out = []
         for i, row in enumerate(rows):
             n = int(last[i]) + 1
-            ph = phase[i, :n]
-            marker = FLOAT if profile == "float" else ASCENT
-            if profile == "float":
-                idx = np.flatnonzero(ph == marker)
-            else:
-                idx = np.flatnonzero(ph != marker)
-            split = 0 if reverse else (int(idx[0]) if idx.size else None)
-            ended = bool(ph[-1] == LANDED)
+            split = 0 if reverse else (int(first[i]) if has[i] else None)
+            done = bool(ended[i])
             out.append(
                 FlightOut(
                     row=row,
-                    t_s=np.asarray(t[i, :n], np.float64),
-                    lat_deg=np.asarray(lat[i, :n], np.float64),
-                    lon_deg=np.asarray(lon[i, :n], np.float64),
-                    alt_m=np.asarray(alt[i, :n], np.float64),
-                    phase=ph,
+                    t_s=t[i, :n],
+                    lat_deg=lat[i, :n],
+                    lon_deg=lon[i, :n],
+                    alt_m=alt[i, :n],
+                    phase=ph[i, :n],
                     split=split,
-                    ended=ended,
+                    ended=done,
                     left_domain=bool(left[i]),
-                    time_bound=not ended,
+                    time_bound=not done,
                 )
             )
         return out

@@ -40,6 +40,16 @@ from habjax.prediction import Flight  # noqa: E402
 T0, T0_S = LAUNCH_TIME, LAUNCH_TIME_POSIX_S
 #: The engine tests' physics flight (benchmarks/flights.py: k1500, helium, 1.5 m chute).
 PHYS = Flight(**PHYSICS_VEHICLE)
+#: A plain Tawhiri ``standard_profile`` query at T0 (the API tests' one request; values as
+#: strings, as a query string carries them).
+TAWHIRI_QUERY = {
+    "launch_latitude": "52.2",
+    "launch_longitude": "0.1",
+    "launch_datetime": T0,
+    "ascent_rate": "5",
+    "burst_altitude": "30000",
+    "descent_rate": "5",
+}
 #: The engine's flight, jitted once for the tests that call it with many flights.
 sim = eqx.filter_jit(simulate)
 

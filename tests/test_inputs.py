@@ -10,6 +10,7 @@ import math
 import httpx
 import numpy as np
 import pytest
+from conftest import TAWHIRI_QUERY
 
 from habjax import cli, inputs
 from habjax.cli.args import flight_from_args, launch_from_args
@@ -100,14 +101,7 @@ def test_every_flight_and_launch_field_is_in_the_table():
 
 # --- the server ------------------------------------------------------------------------
 
-QUERY = {
-    "launch_latitude": "52.2",
-    "launch_longitude": "0.1",
-    "launch_datetime": T0,
-    "ascent_rate": "5",
-    "burst_altitude": "30000",
-    "descent_rate": "5",
-}
+QUERY = TAWHIRI_QUERY
 FLOAT_QUERY = {
     "launch_latitude": "52.2",
     "launch_longitude": "0.1",

@@ -9,6 +9,7 @@ import httpx
 import jax
 import numpy as np
 import pytest
+from conftest import TAWHIRI_QUERY
 from test_learned_predict import _vehicle
 
 from habjax.geodesy import great_circle_m
@@ -27,14 +28,6 @@ QUERY = {
     "balloon": "h1200",
     "neck_lift": "2.6",
     "payload_mass": "1.3",
-}
-PLAIN = {
-    "launch_latitude": "52.2",
-    "launch_longitude": "0.1",
-    "launch_datetime": T0,
-    "ascent_rate": "5",
-    "burst_altitude": "30000",
-    "descent_rate": "5",
 }
 
 
@@ -114,7 +107,7 @@ def test_batch_items_pick_their_vehicle(server) -> None:
     """Per item of ``POST /api/v1/batch``: a vehicle item flies the vehicle (the same
     landing as ``/api/v1/``), a plain item the batched constant-rate flight, an unknown
     vehicle is that item's error; the order is kept."""
-    items = [QUERY, PLAIN, QUERY | {"vehicle": "nope"}]
+    items = [QUERY, TAWHIRI_QUERY, QUERY | {"vehicle": "nope"}]
     r = httpx.post(server.url + "/api/v1/batch", json=items, timeout=300)
     assert r.status_code == 200, r.text
     veh, plain, bad = r.json()
