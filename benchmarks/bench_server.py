@@ -11,9 +11,14 @@ ascending in flight (2-25 km), 25 % descent-only at 1-30 km (SondeHub's
 ``wrk`` (Debian package ``wrk``) drives ``--connections`` connections for
 ``--duration`` seconds per server; reported: requests/s, p50/p99/max latency, errors
 (non-2xx, socket errors, timeouts), RSS of the server processes before and after.
-First the HTTP floor: a do-nothing ASGI app under uvicorn (:func:`floor_app`, a fixed
-body of a typical answer's size), the most any uvicorn server can answer here under the
-same load. Then the batch endpoint: ``POST /api/v1/batch`` with ``--batch`` live flights (mixed
+Every server is started and warmed (``--warmup`` seconds of the same load) first, then
+measured in ``--rounds`` interleaved rounds (the shared machine's load drifts; each
+server meets it in every round); a server's row is its best round, the ratio to Tawhiri
+is also given per round. The servers: the HTTP floor, a do-nothing ASGI app under
+uvicorn (:func:`floor_app`, a fixed body of a typical answer's size), the most any
+uvicorn server can answer here under the same load; Tawhiri; ``habjax serve`` (one per
+``--habjax-workers`` value; ``--ref-root`` adds another checkout's, for an A/B). Then
+the batch endpoint: ``POST /api/v1/batch`` with ``--batch`` live flights (mixed
 ascending and descent-only), the wall time of each of ``--batch-repeats`` calls.
 
 Bounded: loopback only, fixed durations, every process started here is stopped here.
@@ -211,7 +216,10 @@ def run_wrk(port: int, paths: Path, seconds: float, connections: int, tmp: Path)
     }
 
 
-def bench_one(name: str, cmd: list[str], env: dict, port: int, args: Any, tmp: Path) -> dict:
+def start_server(name: str, cmd: list[str], env: dict, port: int, args: Any, tmp: Path) -> dict:
+    """Start one server, wait for its first answer, warm it with ``--warmup`` seconds of
+    the same load (Tawhiri's workers map the dataset, habjax's programs are compiled at
+    start-up) and return its handle."""
     probe = _path(request_mix(1)[0])
     proc = subprocess.Popen(
         cmd,
@@ -226,19 +234,19 @@ def bench_one(name: str, cmd: list[str], env: dict, port: int, args: Any, tmp: P
         _wait(f"http://127.0.0.1:{port}{probe}", proc, args.start_timeout)
         start_s = time.monotonic() - t0
         rss0 = _rss_kb(proc.pid)
-        load = os.getloadavg()[0]
-        res = run_wrk(port, tmp / "paths.txt", args.duration, args.connections, tmp)
-        res |= {"loadavg_1min_before": load}
-        res |= {
-            "start_s": start_s,
-            "rss_before_mb": rss0 / 1024,
-            "rss_after_mb": _rss_kb(proc.pid) / 1024,
-        }
-        if name == "habjax":
-            res["batch"] = bench_batch(port, args)
-        return res
-    finally:
+        if args.warmup > 0:
+            run_wrk(port, tmp / "paths.txt", args.warmup, args.connections, tmp)
+    except BaseException:
         _stop(proc)
+        raise
+    return {"proc": proc, "port": port, "start_s": start_s, "rss_before_mb": rss0 / 1024}
+
+
+def measure(srv: dict, args: Any, tmp: Path) -> dict:
+    """One ``wrk`` run of ``--duration`` seconds against a started server."""
+    load = os.getloadavg()[0]
+    res = run_wrk(srv["port"], tmp / "paths.txt", args.duration, args.connections, tmp)
+    return res | {"loadavg_1min_before": load}
 
 
 def bench_batch(port: int, args: Any) -> dict:
@@ -265,11 +273,22 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--connections", type=int, default=20)
     ap.add_argument("--mix-size", type=int, default=400, help="distinct requests in the mix")
     ap.add_argument("--tawhiri-workers", type=int, default=2, help="gunicorn sync workers")
-    ap.add_argument("--habjax-workers", type=int, default=1, help="habjax serve --workers")
+    ap.add_argument(
+        "--habjax-workers",
+        default="1",
+        help="habjax serve --workers: one server per comma-separated value (e.g. 1,2)",
+    )
+    ap.add_argument(
+        "--ref-root",
+        default=None,
+        help="another checkout's root: its habjax serve runs too, as habjax_ref (A/B)",
+    )
+    ap.add_argument("--rounds", type=int, default=2, help="wrk runs per server, interleaved")
+    ap.add_argument("--warmup", type=float, default=3.0, help="wrk seconds before measuring")
     ap.add_argument("--batch", type=int, default=1000, help="flights per batch call")
     ap.add_argument("--batch-repeats", type=int, default=5)
     ap.add_argument("--start-timeout", type=float, default=300.0)
-    ap.add_argument("--only", choices=("floor", "tawhiri", "habjax"), default=None)
+    ap.add_argument("--only", default=None, help="comma-separated: floor, tawhiri, habjax")
     args = ap.parse_args(argv)
     if shutil.which("wrk") is None:
         print("bench_server: needs wrk (apt-get install wrk)", file=sys.stderr)
@@ -319,7 +338,9 @@ def main(argv: list[str] | None = None) -> int:
             "warning",
             "bench_server:tawhiri_wsgi()",
         ],
-        "habjax": [
+    }
+    for w in (int(x) for x in str(args.habjax_workers).split(",")):
+        servers["habjax" if w == 1 else f"habjax_w{w}"] = [
             sys.executable,
             "-m",
             "habjax.cli",
@@ -329,20 +350,56 @@ def main(argv: list[str] | None = None) -> int:
             "--port",
             "{port}",
             "--workers",
-            str(args.habjax_workers),
-        ],
-    }
-    for name, cmd in servers.items():
-        if args.only and name != args.only:
-            continue
-        port = _free_port()
-        cmd = [c.replace("{port}", str(port)) for c in cmd]
-        print(f"== {name}: {' '.join(cmd[1:4])} ...", flush=True)
-        results[name] = bench_one(name, cmd, env, port, args, tmp)
+            str(w),
+        ]
+    envs = {name: env for name in servers}
+    if args.ref_root:
+        servers["habjax_ref"] = list(servers["habjax"])
+        ref = Path(args.ref_root).resolve()
+        envs["habjax_ref"] = env | {"PYTHONPATH": os.pathsep.join([str(ref), str(HERE)])}
+    only = set(args.only.split(",")) if args.only else None
+    running: dict[str, dict] = {}
+    try:
+        for name, cmd in servers.items():
+            if only and name.split("_")[0] not in only:
+                continue
+            port = _free_port()
+            cmd = [c.replace("{port}", str(port)) for c in cmd]
+            print(f"== {name}: {' '.join(cmd[1:4])} ... (start, warm-up)", flush=True)
+            running[name] = start_server(name, cmd, envs[name], port, args, tmp)
+        # Rounds interleave the servers (the machine's load drifts; every server meets
+        # it in each round); each server's row is its best round.
+        for k in range(args.rounds):
+            for name, srv in running.items():
+                r = measure(srv, args, tmp)
+                results.setdefault(name, {"rounds": []})["rounds"].append(r)
+                print(
+                    f"round {k + 1} {name:10s} {r['requests_per_s']:8.1f} req/s  p50 "
+                    f"{r['p50_ms']:7.1f} ms  p99 {r['p99_ms']:7.1f} ms  max {r['max_ms']:7.1f} ms"
+                    f"  errors {r['errors']}  (load {r['loadavg_1min_before']:.1f})",
+                    flush=True,
+                )
+        for name, srv in running.items():
+            res = results[name]
+            best = max(res["rounds"], key=lambda r: r["requests_per_s"])
+            res |= best | {
+                "start_s": srv["start_s"],
+                "rss_before_mb": srv["rss_before_mb"],
+                "rss_after_mb": _rss_kb(srv["proc"].pid) / 1024,
+                "errors_all_rounds": sum(r["errors"] for r in res["rounds"]),
+                "max_ms_all_rounds": max(r["max_ms"] for r in res["rounds"]),
+            }
+            if name == "habjax":
+                res["batch"] = bench_batch(srv["port"], args)
+    finally:
+        for srv in running.values():
+            _stop(srv["proc"])
+    for name in running:
         r = results[name]
         print(
-            f"{name:8s} {r['requests_per_s']:8.1f} req/s  p50 {r['p50_ms']:7.1f} ms  "
-            f"p99 {r['p99_ms']:7.1f} ms  max {r['max_ms']:7.1f} ms  errors {r['errors']}  "
+            f"{name:10s} {r['requests_per_s']:8.1f} req/s (best of {args.rounds})  p50 "
+            f"{r['p50_ms']:7.1f} ms  p99 {r['p99_ms']:7.1f} ms  max (all rounds) "
+            f"{r['max_ms_all_rounds']:7.1f} ms  errors (all rounds) {r['errors_all_rounds']}  "
             f"RSS {r['rss_before_mb']:.0f} -> {r['rss_after_mb']:.0f} MB  "
             f"(start {r['start_s']:.1f} s)",
             flush=True,
@@ -356,7 +413,20 @@ def main(argv: list[str] | None = None) -> int:
     if "habjax" in results and "tawhiri" in results:
         ratio = results["habjax"]["requests_per_s"] / results["tawhiri"]["requests_per_s"]
         results["speedup"] = ratio
-        print(f"habjax / tawhiri requests/s: {ratio:.1f}x")
+        per_round = [
+            h["requests_per_s"] / t["requests_per_s"]
+            for h, t in zip(results["habjax"]["rounds"], results["tawhiri"]["rounds"], strict=True)
+        ]
+        results["speedup_per_round"] = per_round
+        print(
+            f"habjax / tawhiri requests/s: {ratio:.1f}x (best rounds); per round "
+            f"{', '.join(f'{x:.1f}x' for x in per_round)}"
+        )
+        for name in running:
+            if name.startswith("habjax_w"):
+                x = results[name]["requests_per_s"] / results["tawhiri"]["requests_per_s"]
+                results[f"speedup_{name}"] = x
+                print(f"{name} / tawhiri requests/s: {x:.1f}x (best rounds)")
     if "floor" in results and "tawhiri" in results:
         bound = results["floor"]["requests_per_s"] / results["tawhiri"]["requests_per_s"]
         results["floor_over_tawhiri"] = bound

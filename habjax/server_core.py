@@ -50,6 +50,7 @@ class ServerLimits:
         self,
         *,
         window_s: float = 0.002,
+        gap_s: float = 0.0005,
         max_pending: int = 4096,
         max_batch_items: int = 2000,
         max_body_bytes: int = 8 << 20,
@@ -60,6 +61,7 @@ class ServerLimits:
         idle_timeout_s: float = 10.0,
     ):
         self.window_s = window_s
+        self.gap_s = gap_s
         self.max_pending = max_pending
         self.max_batch_items = max_batch_items
         self.max_body_bytes = max_body_bytes
@@ -81,14 +83,21 @@ def busy(description: str) -> APIError:
 class Batcher:
     """Coalesces rows submitted from request handlers into engine batches (one thread).
 
-    A submission is an asyncio future of the submitting event loop; the results of a
+    A batch is what arrived within ``window_s`` of its first row, closed early once no
+    row has come for ``gap_s`` (the burst of concurrent requests is in). A submission
+    is an asyncio future of the submitting event loop; the results of a
     batch go back with one ``call_soon_threadsafe`` per loop (not one wake-up per
     request). A future already done when its batch starts (its request timed out) is
     skipped."""
 
-    def __init__(self, engine: BatchEngine, window_s: float, max_pending: int):
+    def __init__(
+        self, engine: BatchEngine, window_s: float, max_pending: int, gap_s: float | None = None
+    ):
         self.engine = engine
         self.window_s = window_s
+        self.gap_s = window_s if gap_s is None else gap_s
+        self._last_s = 0.0  # time.monotonic() of the last submission
+        self.gap_s = gap_s
         self.max_pending = max_pending
         self.batches = 0
         self.rows = 0
@@ -112,6 +121,7 @@ class Batcher:
                 )
             self._items.append((rows, fut, loop))
             self._pending += len(rows)
+            self._last_s = time.monotonic()
             self._cv.notify()
         return fut
 
@@ -122,9 +132,12 @@ class Batcher:
                 self._cv.wait()
             if self._stop:
                 return None
+            # A batch closes when the requests stop coming (none for gap_s: a burst of
+            # concurrent requests has all arrived), at the latest window_s after it
+            # opened, or when it fills the largest batch size.
             deadline = time.monotonic() + self.window_s
             while sum(len(r) for r, _, _ in self._items) < full:
-                left = deadline - time.monotonic()
+                left = min(deadline, self._last_s + self.gap_s) - time.monotonic()
                 if left <= 0:
                     break
                 self._cv.wait(left)
@@ -284,7 +297,8 @@ class ServerState:
             if self.terrain is not None:  # the host lookup's eager ops compile here too
                 self.ground_at(0.0, 0.0)
             log.info("habjax: compiled %d programs in %.1f s", self.engine.compiles, self.compile_s)
-        self.batcher = Batcher(self.engine, self.limits.window_s, self.limits.max_pending)
+        lim = self.limits
+        self.batcher = Batcher(self.engine, lim.window_s, lim.max_pending, lim.gap_s)
         if self.provider is not None and self.refresh_s:
             threading.Thread(target=self._refresh_loop, name="habjax-winds", daemon=True).start()
 

@@ -63,7 +63,8 @@ def test_serve_switches_to_a_new_cycle_without_dropping_requests(mirror) -> None
         now=lambda: clock["now"],
         max_back_cycles=24,
     )
-    limits = ServerLimits(window_s=0.2)  # rows wait in the batcher while the swap lands
+    # rows wait in the batcher (0.2 s, however quiet) while the swap lands
+    limits = ServerLimits(window_s=0.2, gap_s=0.2)
     app = create_app(winds_provider=provider, batch_sizes=(8,), limits=limits)
     state = app.state.server
     with ServerThread(app, timeout_s=300.0) as srv, httpx.Client(base_url=srv.url) as c:
