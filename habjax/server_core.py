@@ -97,7 +97,6 @@ class Batcher:
         self.window_s = window_s
         self.gap_s = window_s if gap_s is None else gap_s
         self._last_s = 0.0  # time.monotonic() of the last submission
-        self.gap_s = gap_s
         self.max_pending = max_pending
         self.batches = 0
         self.rows = 0
