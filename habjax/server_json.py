@@ -85,13 +85,9 @@ def prediction_json(out: FlightOut) -> bytes:
 
 
 def document_json(head: dict[str, Any], out: FlightOut, tail: dict[str, Any]) -> bytes:
-    """``{**head, "prediction": ..., **tail}`` as JSON bytes: orjson for the small
-    parts, :func:`prediction_json` for the trajectory (key order kept)."""
-    parts = [b"{"]
-    for key, value in head.items():
-        parts += (dumps(key), b":", dumps(value), b",")
-    parts += (b'"prediction":', prediction_json(out))
-    for key, value in tail.items():
-        parts += (b",", dumps(key), b":", dumps(value))
-    parts.append(b"}")
-    return b"".join(parts)
+    """``{**head, "prediction": ..., **tail}`` as JSON bytes (key order kept): orjson for
+    ``head`` and ``tail`` (one call each; both non-empty), :func:`prediction_json` for
+    the trajectory, spliced between them."""
+    return b"".join(
+        (dumps(head)[:-1], b',"prediction":', prediction_json(out), b",", dumps(tail)[1:])
+    )
