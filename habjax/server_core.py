@@ -50,7 +50,7 @@ class ServerLimits:
         self,
         *,
         window_s: float = 0.002,
-        gap_s: float = 0.0005,
+        gap_s: float | None = None,
         max_pending: int = 4096,
         max_batch_items: int = 2000,
         max_body_bytes: int = 8 << 20,
@@ -61,7 +61,7 @@ class ServerLimits:
         idle_timeout_s: float = 10.0,
     ):
         self.window_s = window_s
-        self.gap_s = gap_s
+        self.gap_s = window_s if gap_s is None else gap_s
         self.max_pending = max_pending
         self.max_batch_items = max_batch_items
         self.max_body_bytes = max_body_bytes
