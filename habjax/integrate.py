@@ -117,6 +117,7 @@ def initial_state(params: Params, env: Env, cfg: Config) -> State:
         alt_m=alt,
         pos_comp=jnp.zeros((3,), dtype),
         vel_m_s=vel,
+        air_m_s=vel.at[2].set(0.0),
         gust_m_s=jnp.zeros((3,), dtype),
         wind_err_m_s=werr,
         phase=phase,
@@ -157,10 +158,11 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     if cfg.turbulence and isinstance(params.vehicle, FreeBalloon):
         noise = noise.at[:3].set(step_normals(params.key, state.step, 3, dtype, stream=1))
     if isinstance(params.vehicle, FreeBalloon):
-        disp, vel1, gust1, inside, (d0, d1) = physics_motion(state, params, env, cfg, dt, noise)
+        motion = physics_motion(state, params, env, cfg, dt, noise)
+        disp, vel1, air1, gust1, inside, (d0, d1) = motion
     else:
         disp, vel1, inside = constant_rate_motion(state, params, env, cfg, dt)
-        gust1 = state.gust_m_s
+        air1, gust1 = state.air_m_s, state.gust_m_s
         d0 = d1 = jnp.zeros((), dtype)
 
     # Wind error: OU in time and in altitude travelled.
@@ -258,6 +260,7 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
         alt_m=alt_n.astype(dtype),
         pos_comp=comp.astype(dtype),
         vel_m_s=vel_n.astype(dtype),
+        air_m_s=air1.astype(dtype),
         gust_m_s=gust1,
         wind_err_m_s=werr1.astype(dtype),
         phase=phase_n,
@@ -366,6 +369,7 @@ def settle_landing(state: State, params: Params, env: Env, cfg: Config) -> State
         alt_m=jnp.where(landed, al, state.alt_m),
         pos_comp=state.pos_comp,
         vel_m_s=state.vel_m_s,
+        air_m_s=state.air_m_s,
         gust_m_s=state.gust_m_s,
         wind_err_m_s=state.wind_err_m_s,
         phase=state.phase,

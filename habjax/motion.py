@@ -189,52 +189,60 @@ def constant_rate_motion(
 
 SUBSTEP_S = 2.5  # longest velocity sub-step of the physics mode [s]
 SPEED_FLOOR_M_S = 0.5  # below this the drag rate is not scaled with speed [m/s]
+Q_FLOOR = 0.25  # least along-speed drag rate, in units of lam (1 + q >= Q_FLOOR) [-]
 
 
-def _exp_euler(vr: Array, f: Array, lam: Array, speed: Array, h: float) -> tuple[Array, Array]:
+def _exp_euler(
+    vr: Array, f: Array, lam: Array, speed: Array, h: float, q: Array
+) -> tuple[Array, Array]:
     """Exponential Euler step of ``dv/dt = a - lam(v) v`` linearised at ``v``.
 
-    The Jacobian of quadratic drag is ``lam (I + r r^T)``: rate ``2 lam`` along ``v``,
-    ``lam`` across it, both exact in closed form. Returns the new velocity and the
-    displacement ``int v dt`` over the step ``h``.
+    With ``lam`` going as ``|v|^q`` (``q = dln(Cd Re)/dln|v|``: 1 for a constant Cd, 0 in
+    Stokes flow, below 1 through a drag crisis), the drag's Jacobian is
+    ``lam (I + q r r^T)``: rate ``(1 + q) lam`` along ``v``, ``lam`` across it, both exact in
+    closed form. Returns the new velocity and the displacement ``int v dt`` over ``h``.
     """
     r_hat = vr / jnp.maximum(speed, 1e-12)
     f_par = jnp.dot(r_hat, f) * r_hat
     f_perp = f - f_par
-    (p1_par, p2_par), (p1_perp, p2_perp) = _phis(-2.0 * lam * h), _phis(-lam * h)
+    (p1_par, p2_par), (p1_perp, p2_perp) = _phis(-(1.0 + q) * lam * h), _phis(-lam * h)
     vr1 = vr + h * (p1_par * f_par + p1_perp * f_perp)
     disp = h * vr + h * h * (p2_par * f_par + p2_perp * f_perp)
     return vr1, disp
 
 
 def _drag_relax(
-    vr0: Array, a_ext: Array, lam0: Array, speed0: Array, dt: float
+    vr0: Array, a_ext: Array, lam0: Array, speed0: Array, dt: float, q: Array
 ) -> tuple[Array, Array]:
     """Relative velocity and displacement after ``dt`` under drag and ``a_ext``.
 
-    Sub-steps of at most :data:`SUBSTEP_S` re-scale the drag rate with the speed
-    (quadratic drag: ``lam = k |v|`` with ``k`` from the step start), so a body that
-    speeds up or slows down a lot within a long step (a payload just after burst) does
-    so at the right rate. The sub-steps need no new wind or Cd evaluation.
+    Sub-steps of at most :data:`SUBSTEP_S` re-scale the drag rate with the speed as
+    ``lam = lam0 (|v| / |v0|)^q`` (``q`` from the step start: 1 is quadratic drag), so a
+    body that speeds up or slows down a lot within a long step (a payload just after
+    burst) does so at the right rate, and a balloon whose Cd(Re) falls with speed (the
+    drag crisis) settles at its terminal speed within the step instead of lagging it by
+    several steps. The sub-steps need no new wind or Cd evaluation.
     """
     n_sub = max(1, math.ceil(dt / SUBSTEP_S - 1e-9))
     h = dt / n_sub
-    k = lam0 / jnp.maximum(speed0, SPEED_FLOOR_M_S)
+    log_s0 = jnp.log(jnp.maximum(speed0, SPEED_FLOOR_M_S))
     vr, speed, lam = vr0, speed0, lam0
     disp = jnp.zeros_like(vr0)
     for i in range(n_sub):
         if i > 0:
             speed = safe_norm(vr)
-            lam = k * jnp.maximum(speed, SPEED_FLOOR_M_S)
-        vr, d = _exp_euler(vr, a_ext - lam * vr, lam, speed, h)
+            log_s = jnp.log(jnp.maximum(speed, SPEED_FLOOR_M_S))
+            lam = lam0 * jnp.exp(q * (log_s - log_s0))
+        vr, d = _exp_euler(vr, a_ext - lam * vr, lam, speed, h, q)
         disp = disp + d
     return vr, disp
 
 
 def physics_motion(
     state: State, params: Params, env: Env, cfg: Config, dt: float, noise: Array
-) -> tuple[Array, Array, Array, Array, tuple[Array, Array]]:
-    """Physics-mode step: ENU displacement, end velocity, gust, inside, (D0, D1).
+) -> tuple[Array, Array, Array, Array, Array, tuple[Array, Array]]:
+    """Physics-mode step: ENU displacement, end velocity, air velocity of the step (wind
+    + error + gust, constant over it), gust, inside, (D0, D1).
 
     D0 and D1 are the balloon diameter at the start and end altitude of the step (for
     the burst event), from the midpoint air extrapolated hydrostatically.
@@ -253,7 +261,13 @@ def physics_motion(
         [ws.u + state.wind_err_m_s[0], ws.v + state.wind_err_m_s[1], jnp.zeros_like(ws.u)]
     )
     wind = wind + state.gust_m_s
-    vr0 = state.vel_m_s - wind
+    # The relative velocity carries over from the last step (against the air it moved
+    # in then), not v - wind(mid): the air changes along the path (shear: ~0.5 m/s per
+    # 10 s step in a jet), and restarting each step from the ground velocity would
+    # add a transient horizontal air speed of shear x dz that feeds the drag's |v_r|
+    # (9 s early burst, 380 m at dt 10 s). The member follows the air's change at once
+    # (its drag time ~1 s is far below the air's time scales along the path).
+    vr0 = state.vel_m_s - state.air_m_s
     speed = safe_norm(vr0)
 
     # Balloon (ascent) or payload under parachute (descent).
@@ -265,7 +279,14 @@ def physics_motion(
     mass = jnp.where(ascending, bal.total_mass(veh.payload_mass_kg), veh.payload_mass_kg)
     re = drag.reynolds_number(speed, diameter, rho, mu)
     mach = drag.mach_number(speed, air.speed_of_sound)
-    c_balloon = drag.drag_rate(mu, diameter, bal.drag.cd_re(re, mach))
+    # Cd Re and its log-slope in speed (Re and Ma both scale with |v|): one forward-mode
+    # pass through the drag law.
+    cd_re_of = lambda e: jnp.log(bal.drag.cd_re(re * jnp.exp(e), mach * jnp.exp(e)))
+    log_cd_re, q_balloon = jax.jvp(cd_re_of, (jnp.zeros_like(re),), (jnp.ones_like(re),))
+    c_balloon = drag.drag_rate(mu, diameter, jnp.exp(log_cd_re))
+    # Along-speed rate (1 + q) lam kept positive should a law's crisis be steeper than
+    # Cd ~ Re^-2 (none of habjax's laws is: the fitted one's steepest is ~Re^-1).
+    q = jnp.where(ascending, jnp.maximum(q_balloon, Q_FLOOR - 1.0), 1.0)
     t_since_burst = jnp.maximum(state.t_s + half - state.events.burst_t_s, 0.0)
     t_since_burst = jnp.where(jnp.isnan(t_since_burst), 0.0, t_since_burst)
     c_chute = drag.cda_drag_rate(rho, chute.cda(alt_mid, t_since_burst), speed)
@@ -286,7 +307,7 @@ def physics_motion(
         radius = 0.5 * jnp.where(ascending, diameter, chute.size_m())
         a_ext = a_ext + fmod.magnus_force(rho, radius, vr0, veh.spin_rad_s) / m_eff
 
-    vr1, disp_rel = _drag_relax(vr0, a_ext, c / m_eff, speed, dt)
+    vr1, disp_rel = _drag_relax(vr0, a_ext, c / m_eff, speed, dt, q)
     disp = dt * wind + disp_rel
     vel1 = vr1 + wind
     # Floating: carried by the (perturbed) wind at constant altitude.
@@ -306,4 +327,4 @@ def physics_motion(
     inv_scale = G0_M_S2 / (3.0 * R_AIR_J_KG_K * air.temperature)
     d0 = diameter * jnp.exp(inv_scale * (state.alt_m - alt_mid))
     d1 = diameter * jnp.exp(inv_scale * (state.alt_m + disp[2] - alt_mid))
-    return disp.astype(dtype), vel1, gust1, ws.inside, (d0, d1)
+    return disp.astype(dtype), vel1, wind.astype(dtype), gust1, ws.inside, (d0, d1)

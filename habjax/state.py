@@ -190,6 +190,9 @@ class State(eqx.Module):
     pos_comp: Array  # (3,) Kahan compensation of (dlat, dlon, alt): float32 steps of
     # a few metres would otherwise lose ~0.2 % of each increment to rounding
     vel_m_s: Array  # (3,) ground velocity east, north, up
+    # (3,) velocity [m/s] of the air (wind + wind error + gust) the member moved in over
+    # its last step; the physics mode carries the relative velocity vel - air across steps
+    air_m_s: Array
     gust_m_s: Array  # (3,) turbulence (Dryden / OU)
     wind_err_m_s: Array  # (2,) correlated wind error east, north
     phase: Array  # int32: ASCENT, FLOAT, DESCENT, LANDED

@@ -148,18 +148,23 @@ def test_float_profile_stops_at_stop_time():
 @pytest.mark.slow
 def test_physics_convergence_on_real_gfs(gfs):
     la = Launch(38.0, -77.0, 0.0, T0)
-    out = {}
+    out, burst_t = {}, {}
     for dt in (10.0, 1.0, 0.25):
         b = build(la, PHYS, gfs, dt_s=dt)
         res = sim(b.params, b.env, b.cfg)
         assert bool(res.landed) and not bool(res.left_domain)
         assert np.all(np.isfinite(_landing(res)))
         out[dt] = _landing(res)
+        burst_t[dt] = float(res.burst_t_s)
     d_fine = _dist_m(out[1.0], out[0.25])
     d_coarse = _dist_m(out[10.0], out[1.0])
     print(f"landing change dt 1 -> 0.25 s: {d_fine:.1f} m; dt 10 -> 1 s: {d_coarse:.1f} m")
-    assert d_fine < 50.0
-    assert d_coarse < 500.0
+    # Measured 0.1 m and 2 m (the relative velocity carried across steps, the drag
+    # crisis's Cd(Re) slope in the step's Jacobian); before those, 15 m and 391 m with a
+    # burst 8.9 s early at dt 10 s (the jet's shear and the crisis, README physics mode).
+    assert d_fine < 2.0
+    assert d_coarse < 20.0
+    assert abs(burst_t[10.0] - burst_t[1.0]) < 1.5
 
 
 def _members(params, n, seed=0):
@@ -267,7 +272,10 @@ def test_landing_gradients_match_finite_differences(profile):
     assert jac.shape == (2, len(fields)) and np.all(np.isfinite(jac))
     f_jit = jax.jit(f)
     for i, name in enumerate(fields):
-        h = 1e-4 * float(x0[i])
+        # A relative step of 1e-5: at 1e-4 the physics flight's parachute CdA difference
+        # straddles a kink of the landing point (the difference quotient moves 0.071,
+        # 0.073, 0.064, 0.0610, 0.0610 for steps 1e-2 ... 1e-6; forward mode: 0.0610).
+        h = 1e-5 * float(x0[i])
         e = jnp.zeros_like(x0).at[i].set(h)
         fd = np.asarray((f_jit(x0 + e) - f_jit(x0 - e)) / (2 * h))
         np.testing.assert_allclose(jac[:, i], fd, rtol=2e-3, atol=1e-9, err_msg=name)

@@ -174,8 +174,9 @@ def test_run_steps_is_the_engine_loop():
     res = sim(b.params, b.env, b.cfg)
     s0 = initial_state(b.params, b.env, b.cfg)
     final, traj = eqx.filter_jit(run_steps)(s0, b.params, b.env, b.cfg, 50)
-    np.testing.assert_array_equal(
-        np.asarray(traj["alt_m"]), np.asarray(res.trajectory["alt_m"][:51])
+    # The same step in two compiled programs: equal to the last bits XLA may fuse apart.
+    np.testing.assert_allclose(
+        np.asarray(traj["alt_m"]), np.asarray(res.trajectory["alt_m"][:51]), rtol=1e-13
     )
     assert traj["vz_m_s"].shape == (51,) and float(final.t_s) == pytest.approx(500.0)
     # From an observed state: 8 km, ascending at 4 m/s, 1000 s after launch.

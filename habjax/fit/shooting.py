@@ -213,6 +213,7 @@ def segment_start(
         alt_m=jnp.asarray(z0, dtype),
         max_alt_m=jnp.asarray(z0, dtype),
         vel_m_s=jnp.stack([jnp.zeros_like(z0), jnp.zeros_like(z0), vz0]).astype(dtype),
+        air_m_s=jnp.zeros((3,), dtype),
         phase=phase.astype(jnp.int32),
         events=ev,
     )
