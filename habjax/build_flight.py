@@ -152,6 +152,10 @@ def build(
             max_flight_time_s = max(DEFAULT_FLIGHT_BOUND_S, est if finite else 0.0)
     elif not (math.isfinite(max_flight_time_s) and max_flight_time_s > 0):
         raise ValueError(f"max flight time: must be > 0 s, got {max_flight_time_s}")
+    config = dict(config)
+    intensity = float(config.pop("turbulence_intensity", 1.0))
+    if not (math.isfinite(intensity) and 0.0 <= intensity <= 10.0):
+        raise ValueError(f"turbulence intensity: must be 0-10 (1 light, 4 severe), got {intensity}")
     cfg = Config(
         dt_s=dt,
         max_flight_time_s=capacity_s(float(max_flight_time_s)),
@@ -171,6 +175,7 @@ def build(
         wind_error_sigma_m_s=a(0.0),
         wind_error_tau_s=a(6 * 3600.0),
         wind_error_length_m=a(3000.0),
+        turbulence_intensity=a(intensity),
         member=device_array(0, jnp.int32),
         key=prng_key(0),
     )

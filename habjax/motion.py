@@ -319,7 +319,7 @@ def physics_motion(
     gust1 = state.gust_m_s
     if cfg.turbulence:
         gust1 = turbulence.dryden_update(
-            state.gust_m_s, noise[:3], dt, alt_mid, safe_norm(vr1), cfg.turbulence_intensity
+            state.gust_m_s, noise[:3], dt, alt_mid, safe_norm(vr1), params.turbulence_intensity
         ).astype(dtype)
 
     # Diameter at the start and end altitudes: the volume goes as 1/p and p is

@@ -255,6 +255,7 @@ def unpack_params(profile: str, cols: jax.Array) -> Params:
         wind_error_sigma_m_s=z,
         wind_error_tau_s=z + 21600.0,
         wind_error_length_m=z + 3000.0,
+        turbulence_intensity=z + 1.0,
         member=jnp.zeros((size,), jnp.int32),
         key=jnp.zeros((size, 2), jnp.uint32),
     )

@@ -64,8 +64,8 @@ class Config(eqx.Module):
             ``Params.max_flight_time_s``; members still flying then are reported as not
             landed.
         save_every: keep the trajectory every ``save_every`` steps (0: no trajectory).
-        turbulence: Dryden gusts (physics mode), with ``turbulence_intensity`` the
-            seed's multiplier (1 light, 2 moderate, 4 severe).
+        turbulence: Dryden gusts (physics mode); their strength is the runtime
+            ``Params.turbulence_intensity``.
         coriolis, magnus, ground_effect, added_mass: switch the physics-mode forces.
         wind_error: per-member correlated wind perturbation (see :mod:`habjax.ensemble`);
             its sizes are in ``Params``.
@@ -84,7 +84,6 @@ class Config(eqx.Module):
     max_flight_time_s: float = 8.0 * 3600.0
     save_every: int = 0
     turbulence: bool = False
-    turbulence_intensity: float = 1.0
     coriolis: bool = False
     magnus: bool = False
     ground_effect: bool = False
@@ -138,6 +137,9 @@ class Params(eqx.Module):
     wind_error_sigma_m_s: Array
     wind_error_tau_s: Array
     wind_error_length_m: Array
+    # Dryden gust multiplier, the seed's (1 light, 2 moderate, 4 severe) [-]: a runtime
+    # leaf, so a new intensity does not recompile (used when Config.turbulence is on)
+    turbulence_intensity: Array
     member: Array  # int: forecast-ensemble member of the wind source
     key: Array  # PRNG key (uint32[2])
 

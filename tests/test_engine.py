@@ -228,6 +228,38 @@ def test_determinism_with_turbulence():
     assert float(r3.land_lon_deg) != float(r1.land_lon_deg)
 
 
+def test_turbulence_intensity_is_a_runtime_leaf():
+    """A new Dryden intensity (the seed's 1 light .. 4 severe) flies the same program
+    (issue 14: Config keeps only static switches); zero intensity is a gust-free flight,
+    and a stronger one moves the landing further from it."""
+    traces = []
+
+    @eqx.filter_jit
+    def f(params, env, cfg):
+        traces.append(1)
+        return simulate(params, env, cfg)
+
+    launch = Launch(45.0, 5.0, 0.0, T0)
+    runs = {
+        i: build(launch, PHYS, SeedProfileWind(), dt_s=5.0, turbulence=True, turbulence_intensity=i)
+        for i in (0.0, 1.0, 4.0)
+    }
+    assert all(b.cfg == runs[1.0].cfg for b in runs.values())
+    land = {i: f(b.params, b.env, b.cfg) for i, b in runs.items()}
+    assert len(traces) == 1
+    calm = build(launch, PHYS, SeedProfileWind(), dt_s=5.0)
+    r0 = sim(calm.params, calm.env, calm.cfg)
+    off = {
+        i: math.hypot(
+            float(r.land_lat_deg - r0.land_lat_deg), float(r.land_lon_deg - r0.land_lon_deg)
+        )
+        for i, r in land.items()
+    }
+    assert off[0.0] < 1e-9 < off[1.0] < off[4.0]
+    with pytest.raises(ValueError, match="turbulence intensity"):
+        build(launch, PHYS, SeedProfileWind(), turbulence=True, turbulence_intensity=-1.0)
+
+
 # The leaves whose landing gradients are checked, by their path in Params.
 LEAVES = {
     "balloon_cd": lambda p: p.vehicle.balloon.drag.cd_supercritical,
