@@ -64,6 +64,25 @@ LAUNCH = [
     "--no-progress",
 ]
 
+#: The physics profile's vehicle (the README's example: a 1500 g latex balloon, hydrogen,
+#: 3.4 kg neck lift, 2 kg payload, a 1.5 m hemispherical parachute); the rest CLI defaults.
+PHYSICS = [
+    "--profile",
+    "physics",
+    "--balloon",
+    "k1500",
+    "--gas",
+    "hydrogen",
+    "--neck-lift",
+    "3.4",
+    "--payload-mass",
+    "2",
+    "--parachute",
+    "hemispherical",
+    "--parachute-diameter",
+    "1.5",
+]
+
 _WIND_CHILD = """
 import json, sys, time
 t0 = time.perf_counter()

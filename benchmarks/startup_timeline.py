@@ -52,7 +52,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 
-from bench_startup import GFS, LAUNCH  # noqa: E402
+from bench_startup import GFS, LAUNCH, PHYSICS  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "startup_timeline.json"
 
@@ -95,6 +95,16 @@ def wrap(owner, name, before, after):
 wrap(args_mod, "winds_from_args", "parse", "winds")
 wrap(aot, "_load", "setup", "exe_load")
 wrap(formats, "render", "run", "render")
+import habjax.prediction as prediction
+import habjax.terrain.flight as terrain_flight
+# the ensemble's phases (never called by a deterministic run): the nominal flight and
+# the members' set-up end where the chunks start; the chunk program's key and load
+# land in setup / exe_load as above, the rest of run_ensemble (the chunks, results to
+# the host, concatenation) is the kernel
+wrap(prediction, "run_ensemble", "nominal", "kernel")
+wrap(prediction, "summarise_ensemble", "kernel", "summary")
+wrap(prediction, "dispersion", "summary", "dispersion")
+wrap(terrain_flight, "water_probability", "summary", "water")
 wrap(args_mod, "write_output", "render_gap", "write")
 status = cli._main(sys.argv[1:])
 mark("command_end")
@@ -178,14 +188,31 @@ def _importtime(cmd_args: list[str], cache: Path) -> dict[str, float]:
     return dict(sorted(total.items(), key=lambda kv: -kv[1]))
 
 
+def _results_path(members: int, profile: str) -> Path:
+    """``startup_timeline.json`` for the deterministic default run, else named after
+    the arguments (``startup_timeline_members100000.json``, ``..._physics_members10000``)."""
+    tag = "_physics" if profile == "physics" else ""
+    tag += f"_members{members}" if members else ""
+    return RESULTS.with_name(f"startup_timeline{tag}.json")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=5)
     ap.add_argument("--members", type=int, default=0, help="0: deterministic")
+    ap.add_argument(
+        "--profile",
+        choices=("standard", "physics"),
+        default="standard",
+        help="standard: CLI defaults; physics: bench_startup.PHYSICS's vehicle",
+    )
     args = ap.parse_args()
     if not GFS.exists():
         sys.exit(f"startup_timeline: {GFS} not found (../shared/data beside the repository)")
-    cmd_args = [*LAUNCH, *(["--members", str(args.members)] if args.members else [])]
+    extra = ["--members", str(args.members)] if args.members else []
+    extra += PHYSICS if args.profile == "physics" else []
+    cmd_args = [*LAUNCH, *extra]
+    results = _results_path(args.members, args.profile)
     load0 = os.getloadavg()
     cache = Path(tempfile.mkdtemp(prefix="habjax-timeline-"))
     try:
@@ -206,7 +233,7 @@ def main() -> None:
             "cpu_median_s": statistics.median(cpu),
         }
     load1 = os.getloadavg()
-    print(f"habjax predict{' --members ' + str(args.members) if args.members else ''}, warm")
+    print(f"habjax predict {' '.join(extra)}, warm")
     print(f"{'phase':<18}{'wall min':>9}{'median':>8}{'cpu min':>9}{'median':>8}  [s]")
     for n in names:
         t = table[n]
@@ -216,8 +243,8 @@ def main() -> None:
         )
     top = ", ".join(f"{k} {v:.3f}" for k, v in list(imports.items())[:8])
     print(f"imports by package (self time, s; one -X importtime run): {top}")
-    RESULTS.parent.mkdir(parents=True, exist_ok=True)
-    RESULTS.write_text(
+    results.parent.mkdir(parents=True, exist_ok=True)
+    results.write_text(
         json.dumps(
             {
                 "benchmark": "startup_timeline",
@@ -229,6 +256,7 @@ def main() -> None:
                     text=True,
                 ).stdout.strip(),
                 "members": args.members,
+                "profile": args.profile,
                 "repeats": args.repeats,
                 "loadavg_start": load0,
                 "loadavg_end": load1,
@@ -240,7 +268,7 @@ def main() -> None:
         )
         + "\n"
     )
-    print(f"wrote {RESULTS} (load average {load0[0]:.1f} at start, {load1[0]:.1f} at end)")
+    print(f"wrote {results} (load average {load0[0]:.1f} at start, {load1[0]:.1f} at end)")
 
 
 if __name__ == "__main__":

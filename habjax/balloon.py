@@ -41,10 +41,12 @@ from jax import Array
 from jax.typing import ArrayLike
 
 from habjax import drag
+from habjax.aot import aot_jit
 from habjax.atmosphere import G0_M_S2, standard_atmosphere, sutherland_viscosity
 from habjax.catalogue import BALLOON_CATALOGUE, GASES
 from habjax.drag import FitBound
 from habjax.inputs import InputError
+from habjax.startup import device_array
 
 __all__ = [
     "Balloon",
@@ -194,12 +196,14 @@ def gas_molar_mass(gas: str) -> float:
         ) from None
 
 
-_std_atmosphere = jax.jit(standard_atmosphere)
+# Kept compiled across processes (habjax.aot), inputs built on the host: a warm
+# prediction's set-up lowers no program (habjax.startup.device_array).
+_std_atmosphere = aot_jit(standard_atmosphere)
 
 
 def _us76(alt_m: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """US76 temperature [K], pressure [Pa], density [kg/m^3] as NumPy (one jitted call)."""
-    a = _std_atmosphere(jnp.asarray(alt_m, jnp.result_type(float)))
+    a = _std_atmosphere(device_array(alt_m, jnp.result_type(float)))
     return (
         np.asarray(a.temperature, np.float64),
         np.asarray(a.pressure, np.float64),
@@ -251,7 +255,7 @@ def _volume(gas_moles: float, alt_m: float) -> float:
 CdLike = float | drag.AscentDrag
 
 
-@eqx.filter_jit
+@aot_jit
 def _law_cd_re(law: drag.AscentDrag, reynolds: Array) -> Array:
     return law.cd_re(reynolds)
 
@@ -260,7 +264,7 @@ def _host_cd_re(cd: CdLike) -> Callable[[np.ndarray], np.ndarray]:
     """``Cd * Re`` of a constant or a law as a NumPy function (float64 where enabled)."""
     if isinstance(cd, drag.AscentDrag):
         dtype = jnp.result_type(float)
-        return lambda re: np.asarray(_law_cd_re(cd, jnp.asarray(re, dtype)), np.float64)
+        return lambda re: np.asarray(_law_cd_re(cd, device_array(re, dtype)), np.float64)
     value = float(cd)
     return lambda re: value * re
 
@@ -282,7 +286,8 @@ def ascent_rate(
     free_lift = neck_lift_from_gas_moles(gas_moles, balloon_mass_kg, gas) - payload_mass_kg
     t, p, rho = _us76(alt_m)
     volume = gas_volume(gas_moles, t, p)
-    mu = np.asarray(sutherland_viscosity(jnp.asarray(t)), np.float64)
+    # eager, as before (a fused program rounds differently: the fill's bits would move)
+    mu = np.asarray(sutherland_viscosity(device_array(t, jnp.result_type(float))), np.float64)
     force = max(free_lift, 0.0) * G0_M_S2 + 0.0 * volume
     iterations = 1 if not isinstance(cd, drag.AscentDrag) else ASCENT_RATE_ITERATIONS
     rate = steady_ascent_rate(force, rho, mu, volume_diameter(volume), _host_cd_re(cd), iterations)

@@ -13,9 +13,10 @@ from dataclasses import dataclass
 from datetime import UTC, datetime
 from typing import Any
 
-import jax
 import jax.numpy as jnp
+from jax import Array
 
+from habjax.aot import aot_jit
 from habjax.assemble import capacity_s, check_profile, flight_time_estimate_s, free_balloon
 from habjax.inputs import InputError, check, iso, parse_time
 from habjax.spec import Flight, Launch
@@ -131,7 +132,10 @@ def build(
         assert flight.float_altitude_m is not None
         veh = FloatRates(a(flight.ascent_rate_m_s), a(flight.float_altitude_m))
     else:
-        std = jax.device_get(_launch_air(wind, launch_time_s, launch))
+        if flight.gas_volume_m3 is not None:  # the gas amount of the fill: eager, as before
+            std = _launch_air_eager(wind, launch_time_s, launch)  # (a program fuses: bits)
+        else:  # only the check that the filled balloon is smaller than at its burst
+            std = _launch_air(wind, launch_time_s, launch)
         ascending = launch.phase in ("launch", "ascent")
         if learned is None:
             veh = free_balloon(flight, launch.altitude_m, std, ascending, a, info)
@@ -198,6 +202,27 @@ def resolve_launch(launch: Launch, terrain: Any) -> tuple[Launch, Any]:
     return launch, t
 
 
-def _launch_air(wind: WindField, launch_time_s: float, launch: Launch) -> tuple[float, float]:
+def _air_at(wind: WindField, t_s: Array, lat_deg: Array, lon_deg: Array, alt_m: Array) -> Any:
+    s = wind(t_s, lat_deg, lon_deg, alt_m)
+    return s.temperature, s.pressure
+
+
+#: The wind field's air at the launch in one kept program (:mod:`habjax.aot`), not the
+#: ~45 eager ops of a wind look-up (each lowered and looked up in every process).
+_air_at_jit = aot_jit(_air_at)
+
+
+def _launch_air_eager(wind: WindField, launch_time_s: float, launch: Launch) -> tuple[float, float]:
+    """:func:`_launch_air` op by op (each op its own program, ~45 of them: the bits of a
+    gas-volume fill's gas amount as they always were)."""
     s = wind(launch_time_s, launch.latitude_deg, launch.longitude_deg, launch.altitude_m or 0.0)
     return float(s.temperature), float(s.pressure)
+
+
+def _launch_air(wind: WindField, launch_time_s: float, launch: Launch) -> tuple[float, float]:
+    """Temperature [K] and pressure [Pa] of the winds at the launch point and time, one
+    kept program (its fused interpolation may differ from the eager one in the last bit)."""
+    f = jnp.result_type(float)  # float64 with x64; each converted to the grid's dtype inside
+    args = (launch_time_s, launch.latitude_deg, launch.longitude_deg, launch.altitude_m or 0.0)
+    temperature, pressure = _air_at_jit(wind, *(device_array(x, f) for x in args))
+    return float(temperature), float(pressure)

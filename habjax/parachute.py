@@ -38,6 +38,7 @@ from habjax.catalogue import PARACHUTE_TYPES, ParachuteType
 from habjax.drag import FitBound, fitted_vehicle
 from habjax.inputs import InputError
 from habjax.smooth import safe_divide, smoothstep
+from habjax.startup import device_array
 
 __all__ = [
     "Parachute",
@@ -102,6 +103,10 @@ def parachute_cda(kind: str, diameter_m: ArrayLike) -> Array:
     """
     props = parachute_properties(kind)
     _check_positive("diameter_m", diameter_m)
+    if isinstance(diameter_m, (int, float, np.ndarray, np.generic)):
+        # on the host (the same correctly rounded products): no program at start-up
+        dh = np.asarray(diameter_m, dtype=jnp.result_type(float))
+        return device_array(props.cd * (math.pi / 4.0) * dh * dh, dh.dtype)
     d = jnp.asarray(diameter_m, dtype=jnp.result_type(float))
     return props.cd * (math.pi / 4.0) * d * d
 

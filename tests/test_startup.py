@@ -145,13 +145,17 @@ NOT_ON_PREDICT = ("matplotlib", "PIL", "scipy", "xarray", "pandas", "cfgrib", "f
 def test_warm_predict_on_gfs_lowers_no_program_and_imports_no_plotting_or_io_stack(
     tmp_path: Path,
 ) -> None:
-    """A warm ``habjax predict`` on a ``.dat`` GFS (the wind grid memory-mapped from the
-    cache, JSON out) runs the flight program loaded from the kept executables and builds
-    its inputs on the host: jax lowers nothing (before the host-built scalars and key,
-    four little conversion and seeding programs were lowered and looked up, 0.1-0.3 s),
-    and neither plotting nor scipy, xarray, pandas, cfgrib or the server is imported.
-    (The embedded winds: :func:`test_compile_cache_is_on_by_default_and_can_be_turned_off`.)"""
+    """A warm ``habjax predict --members`` on a ``.dat`` GFS (the wind grid memory-mapped
+    from the cache, JSON out) runs the nominal flight's and the chunk's programs loaded
+    from the kept executables and builds its inputs on the host: jax lowers nothing
+    (before the host-built scalars and key, four little conversion and seeding programs
+    were lowered and looked up, 0.1-0.3 s), the summary (dispersion, water probability)
+    is NumPy, and neither plotting nor scipy, xarray, pandas, cfgrib or the server is
+    imported. (The deterministic run on the embedded winds:
+    :func:`test_compile_cache_is_on_by_default_and_can_be_turned_off`; the physics
+    profile's set-up: checked here too, on the same warm grid.)"""
     args = ["--launch-latitude", "38", "--launch-longitude", "-76", "--no-progress"]
+    args += ["--members", "64"]
     args += ["--launch-datetime", "2026-05-01T19:00:00Z"]
     args += ["--winds", str(require_path(SHARED_DATA / "winds" / "gfs-2026050118z"))]
     env = {k: v for k, v in os.environ.items() if not k.startswith("HABJAX_NO_")}
@@ -167,6 +171,52 @@ def test_warm_predict_on_gfs_lowers_no_program_and_imports_no_plotting_or_io_sta
     assert got["out"].encode() == prime.stdout  # the same bytes
     assert got["lowered"] == 0
     assert not [m for m in NOT_ON_PREDICT if m in got["modules"]]
+    _physics_setup_lowers_nothing_when_warm(args[args.index("--winds") + 1], env)
+
+
+#: Builds a physics flight's engine inputs (the launch air, the fill, the parachute, the
+#: flight-time bound's burst altitude, ascent and descent speeds) and reports how many
+#: programs jax lowered doing it.
+_PHYSICS_BUILD = (
+    "from habjax.startup import import_jax; import_jax()\n"
+    "import sys, jax.monitoring\n"
+    "from habjax import cache\n"
+    "cache.enable_compilation_cache()\n"
+    "lowered = []\n"
+    "jax.monitoring.register_event_duration_secs_listener(\n"
+    "    lambda e, d, **k: lowered.append(e) if e.endswith('jaxpr_to_mlir_module_duration')"
+    " else None)\n"
+    "import habjax\n"
+    "from habjax.build_flight import build\n"
+    "from habjax.winds.load import load_winds\n"
+    "w = load_winds(sys.argv[1], cache=True, time_range_posix_s=(1777658400.0, 1777694400.0))\n"
+    "f = habjax.Flight(profile='physics', balloon='k1500', gas='hydrogen', neck_lift_kg=3.4,\n"
+    "    payload_mass_kg=2.0, parachute='hemispherical', parachute_diameter_m=1.5)\n"
+    "b = build(habjax.Launch(38.0, -76.0, time='2026-05-01T19:00:00Z'), f, w)\n"
+    "print(len(lowered), b.info['gas_moles'], b.info['parachute_cda_m2'])"
+)
+
+
+def _physics_setup_lowers_nothing_when_warm(gfs: str, env: dict[str, str]) -> None:
+    """The physics profile's set-up on the GFS grid, in a second process, lowers no
+    program (it lowered ~70 eager ops before: the launch air's wind look-up, Sutherland's
+    law, the parachute's area, the time bound's US76 calls; about 1 s of a warm
+    ``habjax predict --profile physics``), and gives the same fill and parachute."""
+    outs = []
+    for _ in range(2):
+        child = subprocess.run(
+            [sys.executable, "-c", _PHYSICS_BUILD, gfs],
+            env=env,
+            capture_output=True,
+            text=True,
+            cwd=REPO_ROOT,
+            timeout=600,
+        )
+        assert child.returncode == 0, child.stderr[-2000:]
+        outs.append(child.stdout.split())
+    assert int(outs[0][0]) > 0  # the first process compiled (the check can fail)
+    assert outs[1][0] == "0"
+    assert outs[1][1:] == outs[0][1:]
 
 
 def test_host_built_inputs_are_bitwise_jax_s() -> None:
@@ -403,3 +453,22 @@ def test_kept_function_composes_with_transformations() -> None:
     assert jnp.array_equal(jax.vmap(kept)(z), direct)
     assert jnp.array_equal(jax.jit(kept)(z), direct)
     assert float(jax.grad(lambda h: kept(h))(1000.0)) < 0.0  # density falls with height
+
+
+def test_time_bounds_burst_altitude_without_scipy_is_the_root_finders() -> None:
+    """The flight-time bound's burst altitude (a 10 m US76 table, interpolated; no
+    scipy import) agrees with :func:`habjax.balloon.burst_altitude` (scipy's brentq,
+    xtol 1 cm) to centimetres, and keeps its errors and its inf."""
+    import math
+
+    import pytest
+
+    from habjax import assemble
+    from habjax import balloon as bmod
+
+    for moles, d_burst in ((181.8, 9.44), (60.0, 6.0), (400.0, 12.0), (181.8, 3.0)):
+        want = bmod.burst_altitude(moles, d_burst)
+        assert abs(assemble._burst_top_m(moles, d_burst) - want) < 0.05, (moles, d_burst)
+    assert assemble._burst_top_m(0.001, 40.0) == math.inf == bmod.burst_altitude(0.001, 40.0)
+    with pytest.raises(ValueError, match="burst diameter"):
+        assemble._burst_top_m(181.8, 1.0)
