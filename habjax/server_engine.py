@@ -10,10 +10,12 @@ flight-time bound (``Params.max_flight_time_s``: the end of the wind data), as
 :func:`habjax.integrate.simulate`'s early exit does; at most ``chunk_steps`` steps per
 call (the trajectory buffer's length), called again for longer flights; on terrain
 :func:`habjax.integrate.settle_landing`: the same step, stages and landing as ``habjax
-predict``. The state crosses between calls as one array per
-batch. Nothing about a request is static: the programs (init, chunk, settle per profile
-and batch size) are compiled once, by :meth:`BatchEngine.warm_up` at start-up, and a
-batch costs what its longest flight costs, rounded up to a block.
+predict``. The state crosses between calls as one array per batch; the first call of
+a batch starts it inside the same program (a runtime flag), so a batch that ends within
+``chunk_steps`` is one call. Nothing about a request is static: the programs (chunk and
+settle per profile and batch size, reverse per batch size) are compiled once, by
+:meth:`BatchEngine.warm_up` at start-up, and a batch costs what its longest flight
+costs, rounded up to a block.
 
 ``reverse_profile`` (the ascent flown back in time to the launch site) still has its own
 loop here (:func:`_reverse`): the engine's step runs forward in time only.
@@ -309,46 +311,46 @@ class BatchEngine:
         # The forward programs take the wind field's arrays as arguments (never baked
         # into the program) through plain jax.jit: its C++ dispatch is the fast path.
         self._env_dyn, env_static = eqx.partition(self.env, eqx.is_array)
+        self._blanks: dict[int, jax.Array] = {}
         self._programs = {
             p: self._forward(p, self.cfgs[p], env_static) for p in ("standard", "float")
         }
 
-    def _forward(self, profile: str, cfg: Config, env_static: Any) -> tuple[Any, Any, Any]:
-        """(start, more, settle) jitted for one profile's Config (one compilation per
-        batch size each; ``settle`` only runs on terrain). Each takes the batch as the
-        packed ``(B, len(COLUMNS))`` array of :meth:`_columns` (one transfer per call)."""
+    def _forward(self, profile: str, cfg: Config, env_static: Any) -> tuple[Any, Any]:
+        """(more, settle) jitted for one profile's Config (one compilation per batch size
+        each; ``settle`` only runs on terrain). Each takes the batch as the packed
+        ``(B, len(COLUMNS))`` array of :meth:`_columns` (one transfer per call).
+        ``more(env, flat, cols, fresh)`` flies up to ``chunk_steps`` steps from the
+        packed state ``flat``, or, where the runtime flag ``fresh`` is set, from the
+        batch's start state (:func:`_init`, computed inside the same program: a batch
+        that ends within one chunk is one call, no separate start program)."""
         k = self.chunk_steps
 
         # The state crosses the host boundary as one (B, n) array (ravel_pytree of a
         # member's State): one buffer instead of ~30 per call.
-        unravel: list[Any] = []
+        params0 = unpack_params(profile, jnp.zeros((1, len(COLUMNS)), self.dtype))
+        one = jax.eval_shape(lambda p: _init(p, self.env, cfg), params0)
+        proto = jax.tree.map(lambda x: jnp.zeros(x.shape[1:], x.dtype), one)
+        flat0, unravel = ravel_pytree(proto)
+        self.state_width = int(flat0.shape[0])
 
         def pack(state: State) -> jax.Array:
             return jax.vmap(lambda s: ravel_pytree(s)[0])(state)
 
-        def unpack(flat: jax.Array) -> State:
-            return jax.vmap(unravel[0])(flat)
-
-        def start(env_dyn: Any, cols: jax.Array) -> jax.Array:
+        def more(env_dyn: Any, flat: jax.Array, cols: jax.Array, fresh: jax.Array) -> tuple:
             self.compiles += 1
             params = unpack_params(profile, cols)
-            s0 = _init(params, eqx.combine(env_dyn, env_static), cfg)
-            if not unravel:  # the layout of one member's State (shapes and dtypes)
-                unravel.append(ravel_pytree(jax.tree.map(lambda x: x[0], s0))[1])
-            return pack(s0)
-
-        def more(env_dyn: Any, flat: jax.Array, cols: jax.Array) -> tuple:
-            self.compiles += 1
-            params = unpack_params(profile, cols)
-            final, traj = _more(unpack(flat), params, eqx.combine(env_dyn, env_static), cfg, k)
+            env = eqx.combine(env_dyn, env_static)
+            begin = jnp.where(fresh, pack(_init(params, env, cfg)), flat)
+            final, traj = _more(jax.vmap(unravel)(begin), params, env, cfg, k)
             return pack(final), traj, _status(final, params)
 
         def settle(env_dyn: Any, flat: jax.Array, cols: jax.Array) -> tuple:
             self.compiles += 1
             params = unpack_params(profile, cols)
-            return _settle(unpack(flat), params, eqx.combine(env_dyn, env_static), cfg)
+            return _settle(jax.vmap(unravel)(flat), params, eqx.combine(env_dyn, env_static), cfg)
 
-        return jax.jit(start), jax.jit(more), jax.jit(settle)
+        return jax.jit(more), jax.jit(settle)
 
     def _traced(self, cols: Any, env: Env, cfg: Config, reverse: bool) -> tuple:
         self.compiles += 1
@@ -363,6 +365,13 @@ class BatchEngine:
             if n <= size:
                 return size
         return self.batch_sizes[-1]
+
+    def _blank(self, size: int) -> jax.Array:
+        """The packed state a fresh batch of ``size`` passes (unused: ``fresh``)."""
+        blank = self._blanks.get(size)
+        if blank is None:
+            blank = self._blanks[size] = jnp.zeros((size, self.state_width), self.dtype)
+        return blank
 
     def _columns(self, rows: Sequence[FlightRow], size: int, reverse: bool = False) -> np.ndarray:
         """The batch as one ``(size, len(COLUMNS))`` array of the engine's dtype (the
@@ -409,14 +418,14 @@ class BatchEngine:
         call, until every member has ended or passed its bound (or ``n_max`` steps).
         Returns the trajectory columns ``(size, steps + 1)`` (t, lat, lon, alt, phase),
         each member's index of its last point, and its left-the-wind-data flag."""
-        start, more, settle = self._programs[profile]
+        more, settle = self._programs[profile]
         env = self._env_dyn
         params = jax.device_put(packed)
-        state = start(env, params)
+        state = self._blank(packed.shape[0])
         parts: list[tuple] = []
         steps, flying = 0, True
         while flying and steps < self.n_max:
-            state, traj, status = more(env, state, params)
+            state, traj, status = more(env, state, params, not parts)
             traj, (last, left, flying) = jax.device_get((traj, status))
             parts.append(tuple(x[:, 1:] for x in traj) if parts else traj)
             steps += traj[0].shape[1] - 1
@@ -514,10 +523,10 @@ class BatchEngine:
                 if profile == "reverse":
                     continue
                 # Every program of the forward loop, whatever the warm-up flight needed.
-                start, more, settle = self._programs[profile]
+                more, settle = self._programs[profile]
                 params = jax.device_put(self._columns([row] * size, size))
-                state = start(self._env_dyn, params)
-                jax.block_until_ready(more(self._env_dyn, state, params))
+                state = more(self._env_dyn, self._blank(size), params, True)[0]
+                jax.block_until_ready(more(self._env_dyn, state, params, False))
                 if self.env.ground_fn is not None:
                     jax.block_until_ready(settle(self._env_dyn, state, params))
         return time.perf_counter() - t0

@@ -362,7 +362,7 @@ def test_no_compilation_after_warm_up(server):
     client, srv, _ = server
     assert client.get("/api/v1/", params=QUERY).status_code == 200
     before = srv.engine.compiles
-    assert before == 5  # (init, chunk) x (standard, float), reverse; one batch size
+    assert before == 3  # chunk (the start inside) x (standard, float), reverse; one size
     compiles: list[str] = []
 
     def listen(event: str, duration: float, **kw: object) -> None:
