@@ -216,8 +216,26 @@ def run_wrk(port: int, paths: Path, seconds: float, connections: int, tmp: Path)
     }
 
 
-def start_server(name: str, cmd: list[str], env: dict, port: int, args: Any, tmp: Path) -> dict:
-    """Start one server, wait for its first answer, warm it with ``--warmup`` seconds of
+def _wait_workers(port: int, workers: int, proc: subprocess.Popen, deadline: float) -> None:
+    """Wait until ``workers`` distinct processes have answered ``/api/info`` (a uvicorn
+    worker accepts connections only once its start-up, the warm-up, is done)."""
+    pids: set[int] = set()
+    while len(pids) < workers:
+        if proc.poll() is not None or time.monotonic() > deadline:
+            raise RuntimeError(f"{len(pids)} of {workers} workers answered before the deadline")
+        try:
+            with urllib.request.urlopen(f"http://127.0.0.1:{port}/api/info", timeout=5) as r:
+                pids.add(int(json.loads(r.read())["pid"]))
+        except OSError:
+            pass
+        time.sleep(0.05)
+
+
+def start_server(
+    name: str, cmd: list[str], env: dict, port: int, args: Any, tmp: Path, workers: int = 1
+) -> dict:
+    """Start one server, wait for its first answer (from each of its ``workers``
+    processes), warm it with ``--warmup`` seconds of
     the same load (Tawhiri's workers map the dataset, habjax's programs are compiled at
     start-up) and return its handle."""
     probe = _path(request_mix(1)[0])
@@ -232,6 +250,8 @@ def start_server(name: str, cmd: list[str], env: dict, port: int, args: Any, tmp
     try:
         t0 = time.monotonic()
         _wait(f"http://127.0.0.1:{port}{probe}", proc, args.start_timeout)
+        if workers > 1:  # every worker process warm (each compiles or loads its programs)
+            _wait_workers(port, workers, proc, t0 + args.start_timeout)
         start_s = time.monotonic() - t0
         rss0 = _rss_kb(proc.pid)
         if args.warmup > 0:
@@ -275,8 +295,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--tawhiri-workers", type=int, default=2, help="gunicorn sync workers")
     ap.add_argument(
         "--habjax-workers",
-        default="1",
-        help="habjax serve --workers: one server per comma-separated value (e.g. 1,2)",
+        default="1,2",
+        help="habjax serve --workers: one server per comma-separated value (default 1,2)",
     )
     ap.add_argument(
         "--ref-root",
@@ -366,7 +386,8 @@ def main(argv: list[str] | None = None) -> int:
             port = _free_port()
             cmd = [c.replace("{port}", str(port)) for c in cmd]
             print(f"== {name}: {' '.join(cmd[1:4])} ... (start, warm-up)", flush=True)
-            running[name] = start_server(name, cmd, envs[name], port, args, tmp)
+            workers = int(cmd[cmd.index("--workers") + 1]) if "--workers" in cmd else 1
+            running[name] = start_server(name, cmd, envs[name], port, args, tmp, workers)
         # Rounds interleave the servers (the machine's load drifts; every server meets
         # it in each round); each server's row is its best round.
         for k in range(args.rounds):

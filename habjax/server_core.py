@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 import math
+import os
 import threading
 import time
 from collections.abc import Mapping, Sequence
@@ -455,6 +456,7 @@ class ServerState:
                 "limits": self.limits.to_dict(),
                 "batch_sizes": list(self.engine.batch_sizes),
                 "compiles": served.engine.compiles,
+                "pid": os.getpid(),  # which worker process answered (--workers N)
                 "winds_swaps": self.swaps,
                 "refresh_s": self.refresh_s if self.provider is not None else None,
                 "compile_s": self.compile_s,

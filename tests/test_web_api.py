@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import csv
 import io
+import os
 import time
 import xml.etree.ElementTree as ET
 
@@ -259,7 +260,9 @@ def test_page_and_assets_are_served(web):
         assert r.status_code == 200 and len(r.content) > 100, asset
         assert f"/web/static/{asset}" in page.text or asset.startswith("leaflet/images")
     assert client.get("/web/static/../routes.py").status_code == 404
-    assert client.get("/api/info").json()["api"] == "/api/v1/"
+    info = client.get("/api/info").json()
+    assert info["api"] == "/api/v1/"
+    assert info["pid"] == os.getpid()  # the answering worker (bench_server waits for each)
 
 
 @pytest.mark.parametrize(
