@@ -5,7 +5,7 @@ Run from the repository root: ``python benchmarks/validate_flights.py [--members
 
 For every held-out flight: the joint fit (habjax.fit, default settings, Laplace
 uncertainty) on the *other six* flights is turned into a vehicle (habjax.learned:
-drag-law covariance, hierarchical fill and CdA-per-kg populations with Student-t
+drag-law covariance, hierarchical fill and parachute-CdA populations with Student-t
 predictive laws, a burst-diameter ratio to the catalogue nominal that is Weibull with an
 early-burst part, drawn averaged over the Weibull parameters' posterior), and the
 held-out flight is predicted as an ensemble
@@ -28,7 +28,9 @@ mean of the burst altitude down), the PIT (fraction of members below the observe
 value), whether the central 50 % / 90 % member intervals hold the observed value, and for
 the landing point the 50 % / 90 % KDE contours (habjax.dispersion). Coverage is pooled
 over flights and quantities with its binomial standard error sqrt(p (1 - p) / n) at the
-nominal p, and per quantity (which quantities miss).
+nominal p, and per quantity (which quantities miss) with the exact binomial probability
+of its hits (loo_calibration.py); the members' joint ascent/burst spread behind the time
+to burst, beside the held-out flights' errors (loo_calibration.time_to_burst_joint).
 
 Writes ``benchmarks/results/validate_flights.json`` (with the SHA-256 of this script, which
 tests/test_learned.py checks: edit the script, rerun it) and prints the tables.
@@ -40,6 +42,7 @@ import argparse
 import hashlib
 import json
 import math
+import sys
 import time
 import warnings
 from pathlib import Path
@@ -65,11 +68,14 @@ from habjax.prediction import Flight, Launch, build  # noqa: E402
 from habjax.sphere import reynolds_number  # noqa: E402
 from habjax.winds.flight import flight_derived_wind  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+import loo_calibration as cal  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 DATA = (REPO / ".." / "shared" / "data" / "flights" / "eoss").resolve()
 RESULTS = REPO / "benchmarks" / "results" / "validate_flights.json"
 # The script whose code path wrote the table (tests/test_learned.py checks the digest).
-HASHED = ("benchmarks/validate_flights.py",)
+HASHED = ("benchmarks/validate_flights.py", "benchmarks/loo_calibration.py")
 DT_S = 4.0
 MAX_FLIGHT_S = 4.0 * 3600.0
 MODELS = ("default", "constant_0.25", "constant_0.30", "vehicle")
@@ -237,6 +243,11 @@ def score(e: dict[str, np.ndarray], obs: dict[str, float], launch_alt_m: float) 
             "in50": bool(lo50 <= o <= hi50),
             "in90": bool(lo90 <= o <= hi90),
         }
+    out["time_to_burst_joint"] = cal.time_to_burst_joint(
+        np.asarray(vals["ascent_rate_m_s"])[ok],
+        np.asarray(e["burst_alt_m"])[ok] - launch_alt_m,
+        np.asarray(e["burst_t_s"])[ok],
+    )
     disp = dispersion(
         e["land_lat_deg"], e["land_lon_deg"], landed=ok, contour_probabilities=(0.5, 0.9)
     )
@@ -381,18 +392,8 @@ def early_burst_probability(
 
 
 def coverage(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Pooled 50 % / 90 % coverage over flights and quantities (landing included; NaN
-    for no rows, e.g. ``--only`` an early burst)."""
-    out: dict[str, Any] = {}
-    for level, p in (("in50", 0.5), ("in90", 0.9)):
-        hits = [r[q][level] for r in rows for q in (*QUANTITIES, "landing")]
-        n = len(hits)
-        out[level] = {
-            "fraction": float(np.mean(hits)) if n else math.nan,
-            "n": n,
-            "binomial_se_at_nominal": math.sqrt(p * (1 - p) / n) if n else math.nan,
-        }
-    return out
+    """Pooled coverage over flights and quantities, landing included (loo_calibration)."""
+    return cal.coverage(rows, (*QUANTITIES, "landing"))
 
 
 def main() -> None:
@@ -448,6 +449,7 @@ def main() -> None:
             rec["early_burst_probability"] = early_burst_probability(fl, veh, Uncertainty())
         rec["wall_s"] = time.perf_counter() - t0
         out["flights"][fl.name] = rec
+        args.out.with_suffix(".partial").write_text(json.dumps(out))  # kept if a later fold fails
         v = rec["vehicle"]
         print(
             f"{fl.name}: fit {t_fit:.0f} s, all {rec['wall_s']:.0f} s; vehicle ascent "
@@ -456,48 +458,7 @@ def main() -> None:
             f" km (PIT {v['burst_alt_m']['pit']:.2f})",
             flush=True,
         )
-    out["summary"] = {
-        m: {
-            "coverage": coverage([r[m] for r in out["flights"].values()]),
-            "coverage_normal_bursts": coverage(
-                [r[m] for r in out["flights"].values() if not r["early_burst"]]
-            ),
-            "max_abs_ascent_rate_error_frac": max(
-                abs(r[m]["ascent_rate_m_s"]["error_frac"]) for r in out["flights"].values()
-            ),
-            "max_abs_burst_error_km_normal": max(
-                (
-                    abs(r[m]["burst_alt_m"]["error"]) / 1000.0
-                    for r in out["flights"].values()
-                    if not r["early_burst"]
-                ),
-                default=math.nan,
-            ),
-            "max_abs_burst_median_error_km_normal": max(
-                (
-                    abs(r[m]["burst_alt_m"]["median_error"]) / 1000.0
-                    for r in out["flights"].values()
-                    if not r["early_burst"]
-                ),
-                default=math.nan,
-            ),
-            "coverage_by_quantity": {
-                q: {
-                    level: float(np.mean([r[m][q][level] for r in out["flights"].values()]))
-                    for level in ("in50", "in90")
-                }
-                for q in (*QUANTITIES, "landing")
-            },
-            "mean_landing_error_km": float(
-                np.mean([r[m]["landing"]["error_km"] for r in out["flights"].values()])
-            ),
-        }
-        for m in MODELS
-    }
-    for m in MODELS:
-        out["summary"][m]["pit"] = {
-            q: [r[m][q]["pit"] for r in out["flights"].values()] for q in QUANTITIES
-        }
+    out["summary"] = summarise(list(out["flights"].values()))
     out["transfer_diagnosis"] = transfer_diagnosis(flights)
     out["flight_names"] = names
     out["readme_table_markdown"] = markdown(out)
@@ -508,6 +469,43 @@ def main() -> None:
     tmp.write_text(json.dumps(out, indent=1))
     tmp.replace(args.out)
     print(f"wrote {args.out} ({out['wall_s']:.0f} s)")
+
+
+def summarise(recs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per model: pooled and per-quantity coverage, worst errors, PITs of the flights'
+    records ``recs``."""
+    summary = {
+        m: {
+            "coverage": coverage([r[m] for r in recs]),
+            "coverage_normal_bursts": coverage([r[m] for r in recs if not r["early_burst"]]),
+            "max_abs_ascent_rate_error_frac": max(
+                abs(r[m]["ascent_rate_m_s"]["error_frac"]) for r in recs
+            ),
+            "max_abs_burst_error_km_normal": max(
+                (abs(r[m]["burst_alt_m"]["error"]) / 1000.0 for r in recs if not r["early_burst"]),
+                default=math.nan,
+            ),
+            "max_abs_burst_median_error_km_normal": max(
+                (
+                    abs(r[m]["burst_alt_m"]["median_error"]) / 1000.0
+                    for r in recs
+                    if not r["early_burst"]
+                ),
+                default=math.nan,
+            ),
+            "coverage_by_quantity": cal.coverage_by_quantity(
+                list(r[m] for r in recs), (*QUANTITIES, "landing")
+            ),
+            "held_out_joint_normal_bursts": cal.held_out_joint(
+                [r[m] for r in recs if not r["early_burst"]]
+            ),
+            "mean_landing_error_km": float(np.mean([r[m]["landing"]["error_km"] for r in recs])),
+        }
+        for m in MODELS
+    }
+    for m in MODELS:
+        summary[m]["pit"] = {q: [r[m][q]["pit"] for r in recs] for q in QUANTITIES}
+    return summary
 
 
 def markdown(out: dict[str, Any]) -> str:
@@ -553,13 +551,25 @@ def markdown(out: dict[str, Any]) -> str:
             f"{c['in90']['binomial_se_at_nominal']:.2f} ({c['in90']['n']}) |"
         )
     lines.append("")
-    lines.append("| model | 90 % coverage by quantity: ascent, burst, to burst, descent, landing |")
+    lines.append(
+        "| model | 90 % (50 %) coverage by quantity [binomial p]: ascent, burst, to burst, "
+        "descent, landing |"
+    )
     lines.append("|---|---|")
     for m in MODELS:
         cq = out["summary"][m]["coverage_by_quantity"]
-        lines.append(
-            f"| {m} | " + ", ".join(f"{cq[q]['in90']:.2f}" for q in (*QUANTITIES, "landing")) + " |"
-        )
+        cells = [
+            f"{cq[q]['in90']['fraction']:.2f} ({cq[q]['in50']['fraction']:.2f}) "
+            f"[{cq[q]['in90']['binomial_p_two_sided']:.2f}]"
+            for q in (*QUANTITIES, "landing")
+        ]
+        lines.append(f"| {m} | " + ", ".join(cells) + " |")
+    j = out["summary"]["vehicle"]["held_out_joint_normal_bursts"]
+    lines.append("")
+    lines.append(
+        f"Vehicle, normal bursts: held-out ascent/burst errors correlate {j['corr_held_out']:+.2f}"
+        f" (n {j['n']}); members' ln v / ln H correlation {j['corr_members_mean']:+.2f} (mean)"
+    )
     for name, r in out["flights"].items():
         if "early_burst_probability" in r:
             p = r["early_burst_probability"]

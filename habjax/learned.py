@@ -2,8 +2,8 @@
 
 A vehicle is a balloon-and-parachute rig as flown: the ascent drag law shared by its
 flights (with the fit's covariance) and the *population* of the quantities that change
-from flight to flight (fill correction, parachute CdA per kilogram of payload and its
-altitude slope, burst diameter). Each per-flight quantity is summarised hierarchically:
+from flight to flight (fill correction, the parachute's sea-level CdA and its altitude
+slope, burst diameter). Each per-flight quantity is summarised hierarchically:
 the flights' fitted values ``x_i`` with their Laplace sigmas ``s_i`` are taken as draws
 of ``N(mu, tau^2 + s_i^2)`` and ``mu`` and the between-flight scatter ``tau`` are the
 maximum-likelihood values (the normal-normal random-effects model; DerSimonian and
@@ -25,6 +25,16 @@ and CdA per kilogram are Student-t on the log scale (n - 2 and n - 1 degrees of 
 scale ``tau sqrt(1 + 1/n)``): the predictive law of one more draw when the scatter
 itself is estimated from n flights.
 
+The parachute's population is of its sea-level CdA [m^2] itself, not per kilogram of
+payload: CdA is the canopy's (area times its drag coefficient), a part of the rig like
+the balloon, and a heavier payload under the same canopy falls faster (v ~ sqrt(m /
+CdA)). Per kilogram presumed that a team resizes its parachute to every payload, which
+the EOSS logs contradict: the 3000 g flight (EOSS-338, 9.5 kg below the neck against
+4.9-6.1 kg) flew the lightest parachute logged (``weights.parachute`` 1.15 lb, as
+EOSS-325's; metadata.csv), and its CdA per kilogram was 0.62 m^2/kg against the 1500 g
+flights' 0.85-1.07, while its CdA (5.8 m^2) lies among theirs (4.8-6.5 m^2). Files
+written before (``cda_per_kg_m2_kg``) are still read with their per-kilogram meaning.
+
 The ensemble draws every member's drag parameters from the multivariate normal of the
 fit (unconstrained: log Cds, log width; the curve's covariance given the per-flight
 values, since its level and the fills are degenerate: see
@@ -36,8 +46,10 @@ File schema (``"schema": "habjax-vehicle/1"``; every number SI, units in the nam
 ``name``, ``habjax_version``, ``created_utc``; ``ascent_drag``: ``law`` (``"crisis"`` or
 ``"constant"``), ``names``, ``values``, ``log_scale`` (which are fitted as logs),
 ``covariance`` (of the unconstrained parameters, names order); ``fill``,
-``cda_per_kg_m2_kg``: ``{"distribution": "lognormal", "median", "log_sd_between",
-"log_sd_within", "n", "student_t_dof"}`` (the last optional; absent: log-normal);
+``parachute_cda_m2`` (the parachute's sea-level CdA [m^2]; files before it carry
+``cda_per_kg_m2_kg``, per kg of payload, read as such): ``{"distribution": "lognormal",
+"median", "log_sd_between", "log_sd_within", "n", "student_t_dof"}`` (the last optional;
+absent: log-normal);
 ``cda_slope``: ``{"distribution": "normal", "mean", "sd_between", "sd_within", "n"}``;
 ``burst``: ``{"distribution": "weibull", "shape_k", "scale_ratio", "mean_ratio",
 "sd_ratio", "prior_shape_k", "n", "scale_m", "early_fraction", "early_ratio_low",
@@ -135,9 +147,11 @@ class LearnedVehicle:
     drag_log_scale: tuple[bool, ...]
     drag_covariance: np.ndarray  # unconstrained parameters, drag_names order
     fill: Population
-    cda_per_kg: Population  # parachute CdA_0 per kg of payload [m^2/kg]
+    cda: Population  # the parachute's sea-level CdA [m^2] (per kg: [m^2/kg], below)
     cda_slope: Population
     burst: BurstLaw
+    # True for a file of the earlier schema: ``cda`` per kg of payload [m^2/kg].
+    cda_per_payload_kg: bool = False
     flights: list[dict[str, Any]] = field(default_factory=list)
     fit: dict[str, Any] = field(default_factory=dict)
     habjax_version: str = field(default_factory=_version)
@@ -184,7 +198,9 @@ class LearnedVehicle:
                 "covariance_of": "unconstrained parameters (log where log_scale)",
             },
             "fill": self.fill.to_json(),
-            "cda_per_kg_m2_kg": self.cda_per_kg.to_json(),
+            ("cda_per_kg_m2_kg" if self.cda_per_payload_kg else "parachute_cda_m2"): (
+                self.cda.to_json()
+            ),
             "cda_slope": self.cda_slope.to_json(),
             "burst": self.burst.to_json(),
             "flights": self.flights,
@@ -201,6 +217,9 @@ class LearnedVehicle:
         law = _get(drag, "law", "ascent_drag")
         if law not in ("crisis", "constant"):
             raise ValueError(f"ascent_drag.law: {law!r}; allowed: crisis, constant")
+        cda_key = "parachute_cda_m2"
+        if cda_key not in d and "cda_per_kg_m2_kg" in d:
+            cda_key = "cda_per_kg_m2_kg"  # a file of the per-kilogram population
         try:
             cov = np.asarray(_get(drag, "covariance", "ascent_drag"), float)
             values = tuple(float(v) for v in _get(drag, "values", "ascent_drag"))
@@ -214,9 +233,8 @@ class LearnedVehicle:
             drag_log_scale=tuple(bool(b) for b in _get(drag, "log_scale", "ascent_drag")),
             drag_covariance=cov,
             fill=Population.from_json(_get(d, "fill", "vehicle"), "fill"),
-            cda_per_kg=Population.from_json(
-                _get(d, "cda_per_kg_m2_kg", "vehicle"), "cda_per_kg_m2_kg"
-            ),
+            cda=Population.from_json(_get(d, cda_key, "vehicle"), cda_key),
+            cda_per_payload_kg=cda_key == "cda_per_kg_m2_kg",
             cda_slope=Population.from_json(_get(d, "cda_slope", "vehicle"), "cda_slope"),
             burst=BurstLaw.from_json(_get(d, "burst", "vehicle"), "burst"),
             flights=list(d.get("flights", [])),
@@ -236,7 +254,9 @@ class LearnedVehicle:
         balloon of catalogue burst diameter ``nominal_burst_m`` [m] (None: unknown);
         ``free_lift_fraction`` [-] (:func:`free_lift_fraction` of the flight's neck
         lift) places the fill median on the fill population's covariate line (None: its
-        centre, with the scatter the covariate explains added, :meth:`Population.sd_at`)."""
+        centre, with the scatter the covariate explains added, :meth:`Population.sd_at`).
+        The payload scales the parachute's CdA only for a file whose population is per
+        kilogram of payload (:attr:`cda_per_payload_kg`)."""
         u = np.array(
             [
                 math.log(v) if lg else v
@@ -255,9 +275,11 @@ class LearnedVehicle:
             log_fill_mu=a(math.log(self.fill.center_at(free_lift_fraction))),
             log_fill_sd=a(self.fill.predictive_sd(free_lift_fraction)),
             log_fill_dof=a(self.fill.dof),
-            log_cda_mu=a(math.log(self.cda_per_kg.center * payload_mass_kg)),
-            log_cda_sd=a(self.cda_per_kg.predictive_sd(None)),
-            log_cda_dof=a(self.cda_per_kg.dof),
+            log_cda_mu=a(
+                math.log(self.cda.center * (payload_mass_kg if self.cda_per_payload_kg else 1.0))
+            ),
+            log_cda_sd=a(self.cda.predictive_sd(None)),
+            log_cda_dof=a(self.cda.dof),
             slope_mu=a(self.cda_slope.center),
             slope_sd=a(math.hypot(self.cda_slope.sd_between, self.cda_slope.sd_within)),
             burst_k=a(k),
@@ -380,9 +402,6 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
     if conditional is not None:
         cov_u, log_fill_s = conditional
         fill_s = log_fill_s * np.asarray(v["fill"], float)
-    payload = np.asarray([f.payload_mass_kg for f in flights])
-    per_kg = np.asarray(v["cda0_m2"]) / payload
-    per_kg_s = np.asarray(s["cda0_m2"]) / payload
     d = np.asarray(v["burst_diameter_m"], float)
     nominal = np.asarray([_nominal_burst(f) for f in flights], float)
     ratio = d / np.where(np.isfinite(nominal), nominal, np.nan)
@@ -437,7 +456,7 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
                 ],
             ),
         ),
-        cda_per_kg=Population.from_flights(per_kg, per_kg_s, log=True),
+        cda=Population.from_flights(v["cda0_m2"], s["cda0_m2"], log=True),
         cda_slope=Population(
             "normal",
             float(np.mean(v["cda_slope"])),

@@ -223,4 +223,7 @@ def test_joint_fit_of_four_formats_writes_a_vehicle(
     by_name = {r["name"]: r for r in veh.flights}
     for row in res["per_flight"]:
         assert by_name[row["flight"]]["cda0_m2"] == pytest.approx(row["cda0_m2"], rel=1e-12)
+    # The parachute population is of the flights' CdA [m^2], not per kg of payload.
+    cdas = [row["cda0_m2"] for row in res["per_flight"]]
+    assert not veh.cda_per_payload_kg and min(cdas) <= veh.cda.center <= max(cdas)
     assert math.isfinite(veh.drag_covariance[0, 0]) and veh.drag_covariance[0, 0] > 0

@@ -212,7 +212,7 @@ def _vehicle() -> vehicle.LearnedVehicle:
         fill=vehicle.Population(
             "lognormal", 1.01, 0.03, 0.02, 6, "free_lift_fraction", -1.2, 0.2, (0.17, 0.23), 0.02
         ),
-        cda_per_kg=vehicle.Population("lognormal", 0.95, 0.07, 0.02, 6),
+        cda=vehicle.Population("lognormal", 5.7, 0.07, 0.02, 6),
         cda_slope=vehicle.Population("normal", -0.18, 0.0, 0.01, 6),
         burst=vehicle.BurstLaw(12.0, 1.02, 9.6, vehicle.ASTRA_WEIBULL_K, 6),
         flights=[{"name": "EOSS-322", "format": "eoss"}],
@@ -240,6 +240,25 @@ def test_file_round_trip_and_errors_name_the_field(tmp_path: Path) -> None:
         vehicle.LearnedVehicle.from_json(bad)
     with pytest.raises(ValueError, match="not found"):
         vehicle.read_vehicle(tmp_path / "missing.json")
+    bad = json.loads(path.read_text())
+    del bad["parachute_cda_m2"]
+    with pytest.raises(ValueError, match="parachute_cda_m2: missing"):
+        vehicle.LearnedVehicle.from_json(bad)
+
+
+def test_parachute_cda_is_the_canopy_s_not_per_payload_kg() -> None:
+    """The vehicle's parachute population is of the canopy's CdA [m^2]: a heavier
+    payload flies the same median CdA (it falls faster). A file of the earlier schema
+    (``cda_per_kg_m2_kg``) keeps its meaning: CdA per kg times the flight's payload."""
+    v = _vehicle()
+    for payload in (4.9, 9.5):
+        assert float(v.prior(payload, 9.44).log_cda_mu) == pytest.approx(math.log(5.7))
+    d = v.to_json()
+    assert "cda_per_kg_m2_kg" not in d and d["parachute_cda_m2"]["median"] == 5.7
+    d["cda_per_kg_m2_kg"] = d.pop("parachute_cda_m2") | {"median": 0.95}
+    old = vehicle.LearnedVehicle.from_json(d)
+    assert old.cda_per_payload_kg and old.to_json() == d
+    assert float(old.prior(9.5, 9.44).log_cda_mu) == pytest.approx(math.log(0.95 * 9.5))
 
 
 def test_sampled_spreads_match_the_vehicle() -> None:
@@ -264,7 +283,7 @@ def test_sampled_spreads_match_the_vehicle() -> None:
     assert lf.mean() == pytest.approx(math.log(1.01), abs=5 * sd_fill / math.sqrt(n))
     assert lf.std() == pytest.approx(sd_fill, rel=0.02)
     lc = np.log(d["cda0_m2"])
-    assert lc.mean() == pytest.approx(math.log(0.95 * payload), abs=5 * 0.07 / math.sqrt(n))
+    assert lc.mean() == pytest.approx(math.log(5.7), abs=5 * 0.07 / math.sqrt(n))
     assert lc.std() == pytest.approx(0.07, rel=0.02)
     assert np.std(d["cda_slope"]) == pytest.approx(0.01, rel=0.02)
     m, s = vehicle.weibull_mean_sd(12.0, 1.02 * nominal)

@@ -49,7 +49,7 @@ def _vehicle() -> learned.LearnedVehicle:
         drag_log_scale=learned.DRAG_LOG["crisis"],
         drag_covariance=cov,
         fill=learned.Population("lognormal", 1.04, 0.05, 0.02, 6),
-        cda_per_kg=learned.Population("lognormal", 0.9, 0.12, 0.02, 6),
+        cda=learned.Population("lognormal", 0.9 * 1.3, 0.12, 0.02, 6),
         cda_slope=learned.Population("normal", parachute.PARACHUTE_CDA_SLOPE_FITTED, 0.03, 0.01, 6),
         burst=learned.BurstLaw(11.0, 1.04, 12.3, learned.ASTRA_WEIBULL_K, 6),
         flights=[{"name": "EOSS-322"}, {"name": "EOSS-326"}],
@@ -74,7 +74,7 @@ def vehicle_file(tmp_path_factory: pytest.TempPathFactory) -> Path:
 def test_nominal_flight_is_the_vehicle_values_written_out(vehicle_file: Path) -> None:
     """The vehicle's deterministic flight equals the same flight with the vehicle's
     medians given explicitly (its law is the package's fitted one, so balloon_cd_model
-    fitted is the same law): CdA per kg times payload, the slope, the Weibull median
+    fitted is the same law): the parachute's median CdA, the slope, the Weibull median
     burst diameter, the neck-lift gas amount times the median fill."""
     v = _vehicle()
     p = predict(LAUNCH, FLIGHT, vehicle=vehicle_file)
