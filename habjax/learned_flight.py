@@ -5,8 +5,9 @@ fly the physics profile with what the fit learned instead of catalogue defaults:
 
 * the deterministic flight uses the vehicle's nominal values (:func:`nominal`): its
   ascent drag law with the fitted parameters, the median fill correction (on a neck-lift
-  fill: the gas amount is the neck-lift amount times it), the median parachute CdA per
-  kilogram of payload times the payload and its altitude slope, and the median of the
+  fill: the gas amount is the neck-lift amount times it), the median parachute CdA (the
+  canopy's; per kilogram of payload times the payload for a file of that earlier
+  population) and its altitude slope, and the median of the
   Weibull burst diameter (relative to the catalogue balloon's nominal burst diameter, or
   the vehicle's absolute law for a balloon given by mass);
 * an ensemble draws these quantities per member from the vehicle's distributions
