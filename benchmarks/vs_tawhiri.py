@@ -8,12 +8,15 @@ Tawhiri's landing, habjax's, and the distance between them, in two settings:
   radius 6371009 m and its NASA Glenn density for the descent rate): the same model, so
   the distance measures the engine and the wind interpolation alone;
 * ``default``: habjax's defaults (WGS84 ellipsoid, US76 density). The difference is then
-  dominated by the Earth model (0.2-0.3 % of the range).
+  dominated by the Earth model (0.2-0.3 % of the range);
+* ``ascent120``: ``compat`` with the constant-rate climb in steps of 120 s
+  (``ascent_dt_s``; the descent keeps 60 s): its distance to Tawhiri and to ``compat``.
 
 Also times both, interleaved in the same run (three rounds, the best of each): Tawhiri
 per trajectory (its median over the launches, each the best of 5 repeats) and habjax
 per trajectory in an ensemble of ``--members`` members (default 10^5, issue 12's size;
-warm, compile excluded, the library's default chunk size).
+warm, compile excluded, the library's default chunk size), at dt 60 s throughout and
+with the 120 s climb.
 Writes ``benchmarks/results/vs_tawhiri.json``. Needs Tawhiri (see tawhiri_reference.py).
 """
 
@@ -37,6 +40,8 @@ OUT = ROOT / "benchmarks" / "results" / "vs_tawhiri.json"
 SETTINGS = {
     "compat": {"earth_model": "sphere", "density_model": "tawhiri"},
     "default": {},
+    # Tawhiri's model with the constant-rate climb in steps of 120 s (descent 60 s).
+    "ascent120": {"earth_model": "sphere", "density_model": "tawhiri", "ascent_dt_s": 120.0},
 }
 
 
@@ -88,34 +93,53 @@ def compare(launches=tr.EXAMPLE_LAUNCHES, dt_s: float = 60.0, wind=None) -> list
                 "flight_time_s": land["time_s"],
                 "distance_m": tr.great_circle_m(land["latitude"], land["longitude"], t_lat, t_lon),
             }
+        if "ascent120" in row:
+            a, c = row["ascent120"], row["compat"]
+            a["from_compat_m"] = tr.great_circle_m(
+                a["latitude"], a["longitude"], c["latitude"], c["longitude"]
+            )
         rows.append(row)
     return rows
 
 
-def _habjax_ensemble(n: int, dt_s: float, wind) -> tuple[dict, object]:
+def _habjax_ensemble(n: int, dt_s: float, wind, **cfg) -> tuple[dict, object]:
     """A warm n-member constant-rate ensemble's timing function (compiled here)."""
     import habjax
 
     la = habjax.Launch(38.0, -77.0, 0.0, "2026-05-01T18:00:00Z")
-    b = habjax.build(la, habjax.Flight(ground_altitude_m=0.0), wind, dt_s=dt_s, wind_error=True)
+    fl = habjax.Flight(ground_altitude_m=0.0)
+    b = habjax.build(la, fl, wind, dt_s=dt_s, wind_error=True, **cfg)
     run = lambda: habjax.run_ensemble(b.params, b.env, b.cfg, n, key=0)
     t0 = time.perf_counter()
     chunk = run().chunk_size
-    return {"members": n, "chunk": chunk, "dt_s": dt_s, "first_s": time.perf_counter() - t0}, run
+    info = {"members": n, "chunk": chunk, "dt_s": dt_s, **cfg}
+    return info | {"first_s": time.perf_counter() - t0}, run
 
 
-def time_interleaved(n: int, wind, rounds: int = 3, dt_s: float = 60.0) -> tuple[float, dict]:
-    """Tawhiri's per-trajectory time and habjax's ensemble timing, alternated."""
-    info, run = _habjax_ensemble(n, dt_s, wind)
+#: habjax's ensembles timed: the defaults (dt 60 s throughout, as Tawhiri) and the
+#: 120 s constant-rate climb (``Config.ascent_dt_s``).
+ENSEMBLES = {"dt60": {}, "ascent120": {"ascent_dt_s": 120.0}}
+
+
+def time_interleaved(
+    n: int, wind, rounds: int = 3, dt_s: float = 60.0
+) -> tuple[float, dict[str, dict]]:
+    """Tawhiri's per-trajectory time and habjax's ensemble timings, alternated."""
+    runs = {k: _habjax_ensemble(n, dt_s, wind, **cfg) for k, cfg in ENSEMBLES.items()}
     dat = tr.convert_dat_to_tawhiri(DATA)
-    tw, best = np.inf, np.inf
+    tw, best = np.inf, dict.fromkeys(runs, np.inf)
     for _ in range(rounds):
-        runs = tr.run_tawhiri(tr.EXAMPLE_LAUNCHES, dat, repeats=5)
-        tw = min(tw, float(np.median([min(r.wall_times_s) for r in runs])))
-        t0 = time.perf_counter()
-        run()
-        best = min(best, time.perf_counter() - t0)
-    return tw, info | {"warm_s": best, "per_trajectory_s": best / n}
+        solves = tr.run_tawhiri(tr.EXAMPLE_LAUNCHES, dat, repeats=5)
+        tw = min(tw, float(np.median([min(r.wall_times_s) for r in solves])))
+        for k, (_, run) in runs.items():
+            t0 = time.perf_counter()
+            run()
+            best[k] = min(best[k], time.perf_counter() - t0)
+    out = {
+        k: info | {"warm_s": best[k], "per_trajectory_s": best[k] / n}
+        for k, (info, _) in runs.items()
+    }
+    return tw, out
 
 
 def main() -> int:
@@ -133,7 +157,7 @@ def main() -> int:
     rows = compare(wind=wind)
     print(
         f"{'launch':>28s} {'range km':>8s} {'Tawhiri landing':>22s}"
-        f" {'compat m':>9s} {'default m':>9s}"
+        f" {'compat m':>9s} {'default m':>9s} {'asc120 m':>9s}"
     )
     for r in rows:
         la = r["launch"]
@@ -142,22 +166,27 @@ def main() -> int:
             f"{la['launch_datetime'][5:16]:>13s} {r['range_km']:8.1f} "
             f"{r['tawhiri']['latitude']:10.4f} {r['tawhiri']['longitude']:10.4f} "
             f"{r['compat']['distance_m']:9.0f} {r['default']['distance_m']:9.0f}"
+            f" {r['ascent120']['distance_m']:9.0f}"
         )
     tw, ens = time_interleaved(args.members, wind)
-    speedup = tw / ens["per_trajectory_s"]
     print(f"Tawhiri: {tw * 1e3:.3f} ms per trajectory (median of the launches)")
-    print(
-        f"habjax:  {ens['per_trajectory_s'] * 1e6:.1f} us per trajectory in a"
-        f" {ens['members']}-member ensemble (chunks of {ens['chunk']}, {ens['warm_s']:.3f} s"
-        f" warm): {speedup:.1f}x"
-    )
+    for k, e in ens.items():
+        print(
+            f"habjax {k:9s}: {e['per_trajectory_s'] * 1e6:.1f} us per trajectory in a"
+            f" {e['members']}-member ensemble (chunks of {e['chunk']}, {e['warm_s']:.3f} s"
+            f" warm): {tw / e['per_trajectory_s']:.1f}x"
+        )
     print(f"load average {os.getloadavg()[0]:.1f}")
     summary = {
         "max_distance_compat_m": max(r["compat"]["distance_m"] for r in rows),
         "max_distance_default_m": max(r["default"]["distance_m"] for r in rows),
+        "max_distance_ascent120_m": max(r["ascent120"]["distance_m"] for r in rows),
+        "max_ascent120_from_compat_m": max(r["ascent120"]["from_compat_m"] for r in rows),
         "tawhiri_per_trajectory_s": tw,
-        "habjax_ensemble": ens,
-        "speedup_per_trajectory": speedup,
+        "habjax_ensemble": ens["dt60"],
+        "speedup_per_trajectory": tw / ens["dt60"]["per_trajectory_s"],
+        "habjax_ensemble_ascent120": ens["ascent120"],
+        "speedup_per_trajectory_ascent120": tw / ens["ascent120"]["per_trajectory_s"],
         "load_average": os.getloadavg()[0],
     }
     OUT.parent.mkdir(parents=True, exist_ok=True)

@@ -37,7 +37,7 @@ from jax.sharding import Mesh, NamedSharding, PartitionSpec
 
 from habjax.aot import aot_jit
 from habjax.inputs import INPUTS, InputError
-from habjax.integrate import simulate
+from habjax.integrate import simulate_batch
 from habjax.startup import prng_key
 from habjax.state import Config, Env, FlightResult, Params
 from habjax.uncertainty import Uncertainty
@@ -184,10 +184,8 @@ def _chunk_fn(
     n_forecast: int,
     prior: Any = None,
 ) -> FlightResult:
-    def one(i: jax.Array) -> FlightResult:
-        return simulate(sample_member(nominal, unc_arr, key, i, n_forecast, prior), env, cfg)
-
-    return jax.vmap(one)(indices)
+    one = lambda i: sample_member(nominal, unc_arr, key, i, n_forecast, prior)
+    return simulate_batch(jax.vmap(one)(indices), env, cfg)
 
 
 #: One chunk of members, compiled; on one device also kept compiled across processes

@@ -35,6 +35,7 @@ Integrator (physics note 10):
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Callable
 
 import jax
 import jax.numpy as jnp
@@ -55,6 +56,7 @@ from habjax.motion import (
     wind_time,
 )
 from habjax.state import (
+    ASCENT,
     DESCENT,
     LANDED,
     Config,
@@ -73,6 +75,7 @@ __all__ = [
     "initial_state",
     "step",
     "simulate",
+    "simulate_batch",
     "run_steps",
     "settle_landing",
     "RHO_SEA_LEVEL_KG_M3",
@@ -146,9 +149,11 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     the next phase. Ended members, and members past the flight-time bound, are returned
     unchanged.
     """
-    dt = cfg.dt_s
     dtype = state.alt_m.dtype
     phase = state.phase
+    dt: float | Array = cfg.dt_s
+    if cfg.ascent_dt_s is not None and not isinstance(params.vehicle, FreeBalloon):
+        dt = jnp.where(phase == ASCENT, cfg.ascent_dt_s, cfg.dt_s).astype(dtype)
     # The step's noise, from the member's key and the step number: the same whatever the
     # chunking (habjax.step_noise: an unrolled hash, not jax.random's rolled CPU loop).
     # Wind error: stream 0 (one hash); gusts: streams 1-2.
@@ -158,7 +163,7 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     if cfg.turbulence and isinstance(params.vehicle, FreeBalloon):
         noise = noise.at[:3].set(step_normals(params.key, state.step, 3, dtype, stream=1))
     if isinstance(params.vehicle, FreeBalloon):
-        motion = physics_motion(state, params, env, cfg, dt, noise)
+        motion = physics_motion(state, params, env, cfg, cfg.dt_s, noise)
         disp, vel1, air1, gust1, inside, (d0, d1) = motion
     else:
         disp, vel1, inside = constant_rate_motion(state, params, env, cfg, dt)
@@ -414,6 +419,23 @@ def run_steps(
     return final, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, traj)
 
 
+def _with_ground_bound(env: Env) -> Env:
+    """Once, outside the loop (unbatched under vmap): the ground's bounds, so the step
+    looks the ground up only near it."""
+    if env.ground_fn is not None and env.ground_bound is None:
+        bound = ground_bound(env.ground_fn)
+        if bound is not None:
+            return dataclasses.replace(env, ground_bound=bound)
+    return env
+
+
+def _block(s: State, params: Params, env: Env, cfg: Config) -> State:
+    """One block of :data:`_BLOCK_STEPS` steps of one member: the body of the
+    early-exit loops of both :func:`simulate` and :func:`simulate_batch`."""
+    one = lambda x, _: (step(x, params, env, cfg), None)
+    return lax.scan(one, s, None, length=_BLOCK_STEPS)[0]
+
+
 def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None) -> FlightResult:
     """Fly one member from its start to the ground (or its end, or the time bound).
 
@@ -448,15 +470,7 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
         return _result(settle_landing(final, params, env, cfg), params, traj)
 
     n_blocks = -(-n_steps // _BLOCK_STEPS)
-    if env.ground_fn is not None and env.ground_bound is None:
-        # Once, outside the loop (unbatched under vmap): the ground's bounds, so the
-        # step looks the ground up only near it.
-        bound = ground_bound(env.ground_fn)
-        if bound is not None:
-            env = dataclasses.replace(env, ground_bound=bound)
-
-    def one_loop(s: State, _: None) -> tuple[State, None]:
-        return step(s, params, env, cfg), None
+    env = _with_ground_bound(env)
 
     def cond(carry: tuple[State, Array]) -> Array:
         s, b = carry
@@ -464,8 +478,49 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
 
     def body(carry: tuple[State, Array]) -> tuple[State, Array]:
         s, b = carry
-        s, _ = lax.scan(one_loop, s, None, length=_BLOCK_STEPS)
-        return s, b + 1
+        return _block(s, params, env, cfg), b + 1
 
     final, _ = lax.while_loop(cond, body, (state0, jnp.zeros((), jnp.int32)))
     return _result(settle_landing(final, params, env, cfg), params, None)
+
+
+#: The still-flying members are moved into a buffer of 1/COMPACT_FRACTION of the batch
+#: once no more than that many fly (:func:`simulate_batch`).
+COMPACT_FRACTION = 8
+
+
+def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
+    """``jax.vmap(simulate)`` over ``params`` (every leaf batched on axis 0), results
+    bitwise identical, with the last members' steps cheaper.
+
+    A batch of N runs until its slowest member (a 10^4 chunk of the standard profile:
+    184 steps for a mean flight of 147, benchmarks/PROFILE.md step 4). Here the blocks
+    of steps run on the whole batch until at most ``M = ceil(N / COMPACT_FRACTION)``
+    members still fly; those (a static-size buffer, padded) are gathered, finished on
+    their own, and scattered back. Each member's steps are the same arithmetic as in
+    :func:`simulate`. A trajectory or a fixed-length loop (``save_every``,
+    ``early_exit=False``) is the plain vmap.
+    """
+    n = params.launch_lat_deg.shape[0]
+    m = -(-n // COMPACT_FRACTION)
+    if cfg.save_every > 0 or not cfg.early_exit or n < 2 * COMPACT_FRACTION:
+        return jax.vmap(lambda p: simulate(p, env, cfg))(params)
+    env = _with_ground_bound(env)
+    n_blocks = -(-cfg.n_steps // _BLOCK_STEPS)
+
+    run = jax.vmap(lambda s, p: _block(s, p, env, cfg))
+    flying = jax.vmap(lambda s, p: (s.phase != LANDED) & (s.t_s < p.max_flight_time_s))
+
+    def loop(s: State, p: Params, b: Array, more: Callable[[Array], Array]) -> tuple[State, Array]:
+        cond = lambda c: (c[1] < n_blocks) & more(flying(c[0], p))
+        return lax.while_loop(cond, lambda c: (run(c[0], p), c[1] + 1), (s, b))
+
+    state = jax.vmap(lambda p: initial_state(p, env, cfg))(params)
+    state, b = loop(state, params, jnp.zeros((), jnp.int32), lambda f: jnp.sum(f) > m)
+    idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
+    take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
+    sub_p = jax.tree.map(take, params)
+    sub, _ = loop(jax.tree.map(take, state), sub_p, b, jnp.any)
+    state = jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
+    finish = lambda s, p: _result(settle_landing(s, p, env, cfg), p, None)
+    return jax.vmap(finish)(state, params)

@@ -166,7 +166,7 @@ def _vertical_rate(params: Params, phase: Array, alt_m: Array, cfg: Config) -> A
 
 
 def constant_rate_motion(
-    state: State, params: Params, env: Env, cfg: Config, dt: float
+    state: State, params: Params, env: Env, cfg: Config, dt: float | Array
 ) -> tuple[Array, Array, Array]:
     """ENU displacement, end velocity and inside-flag of a constant-rate step."""
     dtype = state.alt_m.dtype

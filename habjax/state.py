@@ -58,6 +58,11 @@ class Config(eqx.Module):
     Attributes:
         dt_s: time step [s]. The physics integrator is stable for any dt (exponential
             drag update); 2-10 s is usual.
+        ascent_dt_s: time step [s] of the constant-rate ascent (``Rates``,
+            ``FloatRates``), where the vertical motion is exact and the wind changes
+            slowly along the climb; None (default): ``dt_s`` throughout, as Tawhiri.
+            Physics mode ignores it. Accuracy against ``dt_s`` 60 s and Tawhiri:
+            ``benchmarks/PROFILE.md`` step 4.
         max_flight_time_s: the longest flight the compiled program can fly [s] (its scan
             length; :func:`habjax.prediction.build` rounds it up to a few buckets so that
             requests do not recompile). The flight's own bound is the runtime
@@ -81,6 +86,7 @@ class Config(eqx.Module):
     """
 
     dt_s: float = 20.0
+    ascent_dt_s: float | None = None
     max_flight_time_s: float = 8.0 * 3600.0
     save_every: int = 0
     turbulence: bool = False
@@ -105,11 +111,14 @@ class Config(eqx.Module):
                 )
         if not (self.dt_s > 0 and self.max_flight_time_s > 0 and self.save_every >= 0):
             raise ValueError("config: dt_s and max_flight_time_s must be > 0, save_every >= 0")
+        if self.ascent_dt_s is not None and not (0 < self.ascent_dt_s <= 600.0):
+            raise ValueError(f"ascent_dt: must be 0-600 s, got {self.ascent_dt_s}")
 
     @property
     def n_steps(self) -> int:
         """Scan length: the flight-time capacity plus room for the two event steps."""
-        return int(-(-self.max_flight_time_s // self.dt_s)) + 3
+        dt = min(self.dt_s, self.ascent_dt_s or self.dt_s)
+        return int(-(-self.max_flight_time_s // dt)) + 3
 
 
 class Params(eqx.Module):

@@ -197,6 +197,26 @@ def test_vmap_equals_loop_and_landed_members_frozen():
         assert lon[0] == pytest.approx(float(batch.land_lon_deg[i]), abs=1e-12)
 
 
+def test_simulate_batch_compacts_and_is_bitwise_vmap():
+    """The batch runner finishes its last members in a compacted buffer; every result
+    equals ``vmap(simulate)`` bit for bit."""
+    from habjax.integrate import _BLOCK_STEPS, COMPACT_FRACTION, simulate_batch
+
+    b = build(Launch(52.0, 0.0, 0.0, T0), Flight(), SeedProfileWind(), dt_s=30.0)
+    n = 64
+    ps = _members(b.params, n)
+    ref = eqx.filter_jit(jax.vmap(simulate, in_axes=(0, None, None)))(ps, b.env, b.cfg)
+    got = eqx.filter_jit(simulate_batch)(ps, b.env, b.cfg)
+    for x, y in zip(jax.tree.leaves(ref), jax.tree.leaves(got), strict=True):
+        np.testing.assert_array_equal(np.asarray(x), np.asarray(y))
+    assert bool(np.all(got.landed))
+    # The flights' spread takes the compacted path: at some block boundary a few
+    # members (at most N / COMPACT_FRACTION) still fly.
+    blocks = np.ceil(np.asarray(got.flight_time_s) / 30.0 / _BLOCK_STEPS)
+    still = [int(np.sum(blocks > k)) for k in range(int(blocks.max()))]
+    assert any(0 < s <= n // COMPACT_FRACTION for s in still)
+
+
 def test_no_recompilation_for_new_values():
     traces = []
 

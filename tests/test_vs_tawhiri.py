@@ -28,6 +28,15 @@ def test_same_model_reproduces_tawhiri(rows):
         assert abs(r["compat"]["flight_time_s"] - r["tawhiri"]["flight_time_s"]) < 30.0
 
 
+def test_longer_ascent_step_stays_close(rows):
+    """``ascent_dt_s`` 120 s (Tawhiri's model otherwise): the landings move by at most
+    a few hundred metres against Tawhiri and against the dt 60 s climb."""
+    for r in rows:
+        assert r["ascent120"]["distance_m"] < 300.0, r
+        assert r["ascent120"]["from_compat_m"] < 300.0, r
+        assert abs(r["ascent120"]["flight_time_s"] - r["compat"]["flight_time_s"]) < 1.0
+
+
 def test_default_model_close_to_tawhiri(rows):
     """WGS84 + US76 (habjax's defaults) differ from Tawhiri's sphere by ~0.3 % of range."""
     for r in rows:
