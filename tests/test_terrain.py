@@ -319,12 +319,17 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
     import jax
 
     from habjax import ensemble
-    from habjax.ground_lookup import ground_bound, ground_bound_m, ground_when_near
+    from habjax.ground_lookup import GATE_STEPS, ground_bound, ground_bound_m, ground_when_near
 
     orog = np.asarray(jb_terrain.fallback.heights_m)
     top = float(ground_bound_m(jb_terrain))
     assert top == pytest.approx(max(float(np.nanmax(jb["z"])), float(np.nanmax(orog))))
     assert ground_bound_m(lambda lat, lon: lat) is None
+    # The server's engine keeps the bound too (it looked the DEM up at every step).
+    from habjax.server_engine import BatchEngine
+
+    assert float(BatchEngine(gfs, ground_fn=jb_terrain).env.ground_bound.top_m) == top
+    assert BatchEngine(gfs).env.ground_bound is None
     bound = ground_bound(jb_terrain)
     rng = np.random.default_rng(5)
     for _ in range(20):  # random boxes, in and around the DEM and across the globe
@@ -362,11 +367,34 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
     )
     assert float(one) == pytest.approx(float(direct[3]), rel=1e-6)
 
-    def run(ground):
-        b = build(Launch(*JB_LAUNCH, 300.0, T0), JB_FLIGHT, gfs, dt_s=60.0, ground_fn=ground)
+    def run(ground, launch=None):
+        launch = launch or Launch(*JB_LAUNCH, 300.0, T0)
+        b = build(launch, JB_FLIGHT, gfs, dt_s=60.0, ground_fn=ground)
         return ensemble.run_ensemble(b.params, b.env, b.cfg, 256, key=3, chunk_size=256).results
 
-    skip, plain = run(jb_terrain), run(lambda la, lo: jb_terrain(la, lo))
+    plain_fn = lambda la, lo: jb_terrain(la, lo)  # noqa: E731
+    skip, plain = run(jb_terrain), run(plain_fn)
     assert bool(np.all(skip.landed))
     for field in ("land_t_s", "land_lat_deg", "land_lon_deg", "land_alt_m"):
         np.testing.assert_allclose(getattr(skip, field), getattr(plain, field), rtol=1e-12)
+    # The block gate (``gated_steps``: the ground decision once per GATE_STEPS steps, a
+    # flat block checked and redone on the terrain when a member may have reached it):
+    # descents started above the hills (the same compiled programs) land on every step
+    # of a block, in the first block too (no vertical speed yet: the flat block fails
+    # its check and is redone), on the same step as the per-step lookup and at the same
+    # point to rounding (the float32 DEM turns last-bit differences of the programs
+    # into ~1e-6 s).
+    landing_steps = []
+    for alt in (900.0, 1600.0, 2600.0):
+        launch = Launch(36.59, -84.25, alt, T0, phase="descent")
+        gated, each = run(jb_terrain, launch), run(plain_fn, launch)
+        assert bool(np.all(gated.landed)) and bool(np.all(each.landed))
+        steps = np.ceil(np.asarray(gated.land_t_s) / 60.0).astype(int)
+        np.testing.assert_array_equal(steps, np.ceil(np.asarray(each.land_t_s) / 60.0))
+        landing_steps.extend(steps)
+        np.testing.assert_allclose(gated.land_t_s, each.land_t_s, atol=1e-3)
+        for field in ("land_lat_deg", "land_lon_deg"):
+            np.testing.assert_allclose(getattr(gated, field), getattr(each, field), atol=1e-8)
+        np.testing.assert_allclose(gated.land_alt_m, each.land_alt_m, atol=1e-2)
+    assert min(landing_steps) <= GATE_STEPS
+    assert set(np.asarray(landing_steps) % GATE_STEPS) == set(range(GATE_STEPS))
