@@ -110,11 +110,15 @@ def gravity(altitude_m: ArrayLike) -> Array:
 
 
 def sutherland_viscosity(temperature_k: ArrayLike) -> Array:
-    """Dynamic viscosity of air [Pa s], Sutherland's law with the seed's constants."""
+    """Dynamic viscosity of air [Pa s], Sutherland's law with the seed's constants.
+
+    ``(T / T0)^1.5`` as ``r sqrt(r)``: a ``pow`` is a scalar libm call on XLA:CPU, a
+    square root is vectorised (benchmarks/PROFILE.md); equal to float rounding."""
     t = jnp.maximum(jnp.asarray(temperature_k), 1.0)
+    r = t / SUTHERLAND_T0_K
     return (
         SUTHERLAND_MU0_PA_S
-        * (t / SUTHERLAND_T0_K) ** 1.5
+        * (r * jnp.sqrt(r))
         * (SUTHERLAND_T0_K + SUTHERLAND_S_K)
         / (t + SUTHERLAND_S_K)
     )
@@ -171,7 +175,9 @@ def standard_atmosphere(altitude_m: ArrayLike) -> Atmosphere:
     t = tb + lapse * dh
     isothermal = lapse == 0.0
     lapse_safe = jnp.where(isothermal, 1.0, lapse)
-    p_grad = pb * (tb / t) ** (G0_M_S2 / (R_AIR_J_KG_K * lapse_safe))
+    # (tb / t)^k as exp(k ln(tb / t)): a ``pow`` is a scalar libm call on XLA:CPU, exp
+    # and log are vectorised (benchmarks/PROFILE.md); equal to float rounding.
+    p_grad = pb * jnp.exp(G0_M_S2 / (R_AIR_J_KG_K * lapse_safe) * jnp.log(tb / t))
     p_iso = pb * jnp.exp(-G0_M_S2 * dh / (R_AIR_J_KG_K * tb))
     p = jnp.where(isothermal, p_iso, p_grad)
     return air_properties(t, p)

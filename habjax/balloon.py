@@ -83,11 +83,12 @@ def gas_volume(gas_moles: Any, temperature_k: Any, pressure_pa: Any) -> Any:
 def volume_diameter(volume_m3: Any) -> Any:
     """Diameter [m] of a sphere of ``volume_m3``: ``(6 V / pi)^(1/3)``.
 
-    On jax arrays ``cbrt`` (one op; ``x ** (1/3)`` is a ``pow``: a log and an exp in the
-    engine's step, benchmarks/PROFILE.md)."""
+    On jax arrays ``exp(ln(x) / 3)``: XLA:CPU lowers both ``cbrt`` (~22 ns an element)
+    and ``x ** (1/3)`` to scalar libm calls, exp and log are vectorised (~1.5 ns
+    together; benchmarks/PROFILE.md); equal to float rounding (a few ulp, tested)."""
     x = 6.0 * volume_m3 / math.pi
     if isinstance(x, jax.Array):
-        return jnp.cbrt(x)
+        return jnp.exp(jnp.log(x) * (1.0 / 3.0))
     return x ** (1.0 / 3.0)
 
 

@@ -28,7 +28,7 @@ from habjax.winds.base import WindField
 __all__ = ["build", "resolve_launch", "default_wind", "DEFAULT_DT_S", "DEFAULT_FLIGHT_BOUND_S"]
 
 DEFAULT_FLIGHT_BOUND_S = 8.0 * 3600.0  # the flight-time bound is never below this [s]
-DEFAULT_DT_S = {"standard": 60.0, "float": 60.0, "physics": 10.0}
+DEFAULT_DT_S = {"standard": 60.0, "float": 60.0, "physics": 30.0}
 
 
 def default_wind() -> WindField:

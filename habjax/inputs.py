@@ -284,7 +284,7 @@ _TABLE: tuple[Input, ...] = (
           "surface geopotential) or any DEM (default: $HABJAX_TERRAIN_FALLBACK; without "
           "one: 0 m); landings there are flagged outside_terrain", kind="text",
           owner="run", group=_ENGINE, metavar="PATH"),
-    Input("dt", "s", "time step (default: standard 60, float 60, physics 10)", lo=0.01,
+    Input("dt", "s", "time step (default: standard 60, float 60, physics 30)", lo=0.01,
           hi=120.0, owner="run", group=_ENGINE, metavar="S"),
     Input("max_flight_time", "s", "flight-time bound (default 8 h; float: stop + 10 min)",
           lo=1.0, hi=30 * 86400.0, owner="run", group=_ENGINE, metavar="S"),

@@ -9,7 +9,6 @@ applies the stage's terminator; the integrator is described in :mod:`habjax.inte
 from __future__ import annotations
 
 import functools
-import math
 
 import jax
 import jax.numpy as jnp
@@ -44,6 +43,8 @@ __all__ = [
     "constant_rate_motion",
     "physics_motion",
     "SUBSTEP_S",
+    "SUBSTEP_GROWTH",
+    "substeps",
 ]
 
 RHO_SEA_LEVEL_KG_M3 = 1.225  # US76 sea-level density, the reference of descent rates
@@ -187,9 +188,32 @@ def constant_rate_motion(
     return dt * vel, vel, inside
 
 
-SUBSTEP_S = 2.5  # longest velocity sub-step of the physics mode [s]
+SUBSTEP_S = 2.5  # longest first velocity sub-step of the physics mode [s]
+SUBSTEP_GROWTH = 3.0  # each further sub-step this many times the last [-]
 SPEED_FLOOR_M_S = 0.5  # below this the drag rate is not scaled with speed [m/s]
 Q_FLOOR = 0.25  # least along-speed drag rate, in units of lam (1 + q >= Q_FLOOR) [-]
+
+
+def substeps(dt: float) -> tuple[float, ...]:
+    """Velocity sub-step lengths [s] of a physics step of ``dt`` [s]: a geometric series.
+
+    The drag law is re-linearised at each sub-step's start speed. Where the member is at
+    its terminal speed (all but a few steps of a flight) one exponential-Euler step of any
+    length is exact; the sub-steps serve the transient after burst, where the payload
+    falls from ~0 to ~40 m/s within its relaxation time ``v_t / g`` (1-4 s): linearised
+    at the start speed the drag rate is ~10x too small, and a single 30 s step
+    overshoots to ~130 m/s. A first sub-step of at most :data:`SUBSTEP_S` resolves
+    that, and since each re-linearised step is a Newton step toward the terminal speed
+    (the error falls quadratically), the later sub-steps may grow by
+    :data:`SUBSTEP_GROWTH` each: dt 10 s -> 2.5 + 7.5 s, dt 30 s -> 2.3 + 6.9 + 20.8 s
+    (uniform 2.5 s sub-steps: 4 and 12; the real-GFS landing differs by under 10 m,
+    ``tests/test_engine.py``).
+    """
+    n = 1
+    while dt > SUBSTEP_S * sum(SUBSTEP_GROWTH**i for i in range(n)) * (1.0 + 1e-9):
+        n += 1
+    w = [SUBSTEP_GROWTH**i for i in range(n)]
+    return tuple(dt * x / sum(w) for x in w)
 
 
 def _exp_euler(
@@ -216,19 +240,17 @@ def _drag_relax(
 ) -> tuple[Array, Array]:
     """Relative velocity and displacement after ``dt`` under drag and ``a_ext``.
 
-    Sub-steps of at most :data:`SUBSTEP_S` re-scale the drag rate with the speed as
+    Sub-steps (:func:`substeps`) re-scale the drag rate with the speed as
     ``lam = lam0 (|v| / |v0|)^q`` (``q`` from the step start: 1 is quadratic drag), so a
     body that speeds up or slows down a lot within a long step (a payload just after
     burst) does so at the right rate, and a balloon whose Cd(Re) falls with speed (the
     drag crisis) settles at its terminal speed within the step instead of lagging it by
     several steps. The sub-steps need no new wind or Cd evaluation.
     """
-    n_sub = max(1, math.ceil(dt / SUBSTEP_S - 1e-9))
-    h = dt / n_sub
     log_s0 = jnp.log(jnp.maximum(speed0, SPEED_FLOOR_M_S))
     vr, speed, lam = vr0, speed0, lam0
     disp = jnp.zeros_like(vr0)
-    for i in range(n_sub):
+    for i, h in enumerate(substeps(dt)):
         if i > 0:
             speed = safe_norm(vr)
             log_s = jnp.log(jnp.maximum(speed, SPEED_FLOOR_M_S))

@@ -189,7 +189,11 @@ def _low_re_cd_re(reynolds: Array, x: Array) -> Array:
     re = jnp.maximum(reynolds, 0.0)
     stokes = 24.0 * jnp.ones_like(re)
     oseen = 24.0 * (1.0 + 3.0 * re / 16.0)
-    schiller_naumann = 24.0 * (1.0 + 0.15 * jnp.maximum(re, _SN_RE_FLOOR) ** 0.687)
+    # Re^0.687 as exp(0.687 ln Re): XLA:CPU lowers ``pow`` (and its derivative, another
+    # ``pow``) to a scalar libm call per element, exp and log are vectorised
+    # (benchmarks/PROFILE.md); the same value to float rounding.
+    sn_pow = jnp.exp(0.687 * jnp.log(jnp.maximum(re, _SN_RE_FLOOR)))
+    schiller_naumann = 24.0 * (1.0 + 0.15 * sn_pow)
     low = blend(_band_weight(x, _STOKES_OSEEN_BAND), stokes, oseen)
     return blend(_band_weight(x, _OSEEN_SN_BAND), low, schiller_naumann)
 

@@ -149,7 +149,7 @@ def test_float_profile_stops_at_stop_time():
 def test_physics_convergence_on_real_gfs(gfs):
     la = Launch(38.0, -77.0, 0.0, T0)
     out, burst_t = {}, {}
-    for dt in (10.0, 1.0, 0.25):
+    for dt in (30.0, 10.0, 1.0, 0.25):
         b = build(la, PHYS, gfs, dt_s=dt)
         res = sim(b.params, b.env, b.cfg)
         assert bool(res.landed) and not bool(res.left_domain)
@@ -157,14 +157,19 @@ def test_physics_convergence_on_real_gfs(gfs):
         out[dt] = _landing(res)
         burst_t[dt] = float(res.burst_t_s)
     d_fine = _dist_m(out[1.0], out[0.25])
-    d_coarse = _dist_m(out[10.0], out[1.0])
-    print(f"landing change dt 1 -> 0.25 s: {d_fine:.1f} m; dt 10 -> 1 s: {d_coarse:.1f} m")
-    # Measured 0.1 m and 2 m (the relative velocity carried across steps, the drag
-    # crisis's Cd(Re) slope in the step's Jacobian); before those, 15 m and 391 m with a
-    # burst 8.9 s early at dt 10 s (the jet's shear and the crisis, README physics mode).
+    d = {dt: _dist_m(out[dt], out[1.0]) for dt in (10.0, 30.0)}
+    print(f"landing change dt 1 -> 0.25 s: {d_fine:.1f} m; from dt 1 s: {d}")
+    # Measured 0.1 m, 7 m (dt 10 s) and 44 m (dt 30 s, issue 12's goal: 100 m) with the
+    # geometric velocity sub-steps (motion.substeps: 2 and 3 of them; a single 30 s one
+    # overshoots the payload's fall after burst: 974 m); 2 m and 36 m with uniform
+    # 2.5 s sub-steps; before the relative velocity carried across steps and the drag
+    # crisis's Cd(Re) slope in the step's Jacobian, 391 m at dt 10 s with a burst 8.9 s
+    # early (the jet's shear and the crisis, README physics mode).
     assert d_fine < 2.0
-    assert d_coarse < 20.0
+    assert d[10.0] < 20.0
+    assert d[30.0] < 70.0
     assert abs(burst_t[10.0] - burst_t[1.0]) < 1.5
+    assert abs(burst_t[30.0] - burst_t[1.0]) < 1.5
 
 
 def _members(params, n, seed=0):
