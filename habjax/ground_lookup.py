@@ -26,7 +26,6 @@ too little of the step to keep. Inside one member's program
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
@@ -36,14 +35,7 @@ import numpy as np
 from jax import Array, lax
 from jax.custom_batching import custom_vmap
 
-__all__ = [
-    "GroundBound",
-    "gated_steps",
-    "ground_bound",
-    "ground_bound_m",
-    "ground_when_near",
-    "no_ground",
-]
+__all__ = ["GroundBound", "ground_bound", "ground_bound_m", "ground_when_near"]
 
 _BLOCKS = 32  # block maxima per axis and grid (at most _BLOCKS^2 values each)
 
@@ -203,130 +195,3 @@ def ground_when_near(
         return tiers(bnd, dsc, alt, lat, lon, look).astype(lat.dtype), True
 
     return f(desc, alt1_m, lat_deg, lon_deg, *leaves, *b_leaves)
-
-
-# --- the ground decision once per block of steps ---------------------------------------
-
-GATE_STEPS = 4  # steps per gated block: the terrain body runs only in blocks that need it
-GATE_MARGIN_M = 1.0  # the state's altitude vs the step's end altitude (rounding) [m]
-_PREDICT_DEG = 0.5  # the predictor's box margin around the members [deg]
-_PREDICT_FACTOR = 1.5  # the predictor's reach: this many times the last vertical speed
-
-
-def no_ground(lat_deg: Array, lon_deg: Array) -> Array:
-    """A ground no member reaches (-inf m): the step without a ground lookup."""
-    return jnp.full(jnp.shape(lat_deg), -jnp.inf, jnp.result_type(lat_deg))
-
-
-def _below(bound: GroundBound, alt: Array, s: Array, n: Array, w: Array, e: Array) -> Array:
-    """Whether some member's ``alt`` [m] is at or below the bound over the union of the
-    boxes ``s, n, w, e`` [deg] (one per member; an empty box and ``alt`` +inf for a
-    member that is no candidate). Under ``vmap`` the answer is one value for the chunk
-    (not batched), so a ``lax.cond`` on it stays a branch."""
-    leaves, treedef = jax.tree.flatten(bound)
-    nl = len(leaves)
-
-    def one(lv: Any, a: Array, s_: Array, n_: Array, w_: Array, e_: Array) -> Array:
-        local = jax.tree.unflatten(treedef, lv).in_box(s_, n_, w_, e_)
-        return jnp.any(a <= local.astype(a.dtype))
-
-    @custom_vmap
-    def f(*args: Array) -> Array:
-        return one(list(args[:nl]), *args[nl:])
-
-    @f.def_vmap
-    def _rule(axis_size: int, in_batched: list[bool], *args: Array) -> tuple[Array, bool]:
-        shaped = [
-            a if b else jnp.broadcast_to(a, (axis_size, *jnp.shape(a)))
-            for a, b in zip(args[nl:], in_batched[nl:], strict=True)
-        ]
-        a, s_, n_, w_, e_ = shaped
-        if any(in_batched[:nl]):  # a bound per member: each member's own box
-            axes = (list(0 if b else None for b in in_batched[:nl]), 0, 0, 0, 0, 0)
-            return jnp.any(jax.vmap(one, in_axes=axes)(list(args[:nl]), *shaped)), False
-        box = (jnp.min(s_), jnp.max(n_), jnp.min(w_), jnp.max(e_))
-        return one(list(args[:nl]), a, *box), False
-
-    return f(*leaves, alt, s, n, w, e)
-
-
-def gated_steps(
-    bound: GroundBound,
-    flat_step: Callable[[Any], Any],
-    ground_step: Callable[[Any], Any],
-    state: Any,
-    max_flight_time_s: Array,
-    dt_s: float,
-    n_steps: int,
-) -> Any:
-    """``n_steps`` steps of a :class:`~habjax.state.State` with the ground decision taken
-    once per block of :data:`GATE_STEPS` steps instead of once per step.
-
-    ``ground_step`` is the engine's step on the ground function (tiers of
-    :func:`ground_when_near`), ``flat_step`` the same step on :func:`no_ground`. A block
-    runs ``flat_step`` unless a predictor (a member in descent that the last vertical
-    speed, times :data:`_PREDICT_FACTOR`, takes to the bound around it) says it will
-    need the ground; a flat block is then checked: if a member that was in descent at a
-    step's start ended that step at or below the bound over the box of such end points
-    (the highest ground there, :meth:`GroundBound.in_box`, plus
-    :data:`GATE_MARGIN_M`), the block is run again from its start with ``ground_step``.
-    A member can only land where its step ends at or below the ground, so a block that
-    passes the check lands nobody on either body, and the ground enters the state only
-    through the landing test: the states are those of ``ground_step`` at every step.
-    The predicates are chunk-level under ``vmap`` (:func:`_below`)."""
-    from habjax.state import DESCENT
-
-    top = bound.top_m
-    inf = jnp.inf
-    k = GATE_STEPS
-
-    def run(body: Callable[[Any], Any], s: Any, m: int) -> Any:
-        return lax.scan(lambda c, _: (body(c), None), s, None, length=m)[0]
-
-    def checked(s: Any, m: int) -> tuple[Any, Array]:
-        """``m`` flat steps and whether the check above fails."""
-
-        def one(c: tuple[Any, tuple[Array, ...]], _: None) -> tuple[Any, None]:
-            s0, (a, lo_s, hi_n, lo_w, hi_e) = c
-            s1 = flat_step(s0)
-            alt, lat, lon = s1.alt_m, s1.lat_deg, s1.lon_deg
-            dsc = (s0.phase == DESCENT) & (s0.t_s < max_flight_time_s)
-            cand = dsc & (alt <= top.astype(alt.dtype) + GATE_MARGIN_M)
-            acc = (
-                jnp.minimum(a, jnp.where(cand, alt - GATE_MARGIN_M, inf)),
-                jnp.minimum(lo_s, jnp.where(cand, lat, inf)),
-                jnp.maximum(hi_n, jnp.where(cand, lat, -inf)),
-                jnp.minimum(lo_w, jnp.where(cand, lon, inf)),
-                jnp.maximum(hi_e, jnp.where(cand, lon, -inf)),
-            )
-            return (s1, acc), None
-
-        dtype = s.alt_m.dtype
-        big = jnp.full(jnp.shape(s.alt_m), inf, dtype)
-        acc0 = (big, big, -big, big, -big)
-        (s1, (a, *box)), _ = lax.scan(one, (s, acc0), None, length=m)
-        return s1, _below(bound, a, *box)
-
-    def block(s: Any, m: int) -> Any:
-        alt, lat, lon = s.alt_m, s.lat_deg, s.lon_deg
-        dsc = (s.phase == DESCENT) & (s.t_s < max_flight_time_s)
-        reach = alt + _PREDICT_FACTOR * m * dt_s * jnp.minimum(s.vel_m_s[2], 0.0)
-        cand = dsc & (reach <= top.astype(alt.dtype))
-        pred = _below(
-            bound,
-            jnp.where(cand, reach, inf),
-            jnp.where(cand, lat - _PREDICT_DEG, inf),
-            jnp.where(cand, lat + _PREDICT_DEG, -inf),
-            jnp.where(cand, lon - _PREDICT_DEG, inf),
-            jnp.where(cand, lon + _PREDICT_DEG, -inf),
-        )
-
-        # One copy of each body in the program: the flat run is skipped when predicted.
-        s1, fail = lax.cond(pred, lambda: (s, jnp.asarray(True)), lambda: checked(s, m))
-        return lax.cond(fail, lambda: run(ground_step, s, m), lambda: s1)
-
-    if n_steps // k:
-        state = lax.scan(lambda c, _: (block(c, k), None), state, None, length=n_steps // k)[0]
-    if n_steps % k:
-        state = block(state, n_steps % k)
-    return state

@@ -44,7 +44,7 @@ from jax import Array, lax
 from habjax import balloon as bmod
 from habjax import stages, turbulence
 from habjax.geodesy import enu_to_dlatlon_deg, fold_pole, wrap_lon
-from habjax.ground_lookup import gated_steps, ground_bound, ground_when_near, no_ground
+from habjax.ground_lookup import ground_bound, ground_when_near
 from habjax.motion import (
     RHO_SEA_LEVEL_KG_M3,
     SUBSTEP_S,
@@ -432,21 +432,8 @@ def _with_ground_bound(env: Env) -> Env:
 def _block(s: State, params: Params, env: Env, cfg: Config) -> State:
     """One block of :data:`_BLOCK_STEPS` steps of one member: the body of the
     early-exit loops of both :func:`simulate` and :func:`simulate_batch`."""
-    if env.ground_bound is None:
-        one = lambda x, _: (step(x, params, env, cfg), None)
-        return lax.scan(one, s, None, length=_BLOCK_STEPS)[0]
-    # On a ground function: the ground looked up only in the blocks of steps that need
-    # it (habjax.ground_lookup.gated_steps), the flat step elsewhere.
-    flat_env = dataclasses.replace(env, ground_fn=no_ground, ground_bound=None)
-    return gated_steps(
-        env.ground_bound,
-        lambda c: step(c, params, flat_env, cfg),
-        lambda c: step(c, params, env, cfg),
-        s,
-        params.max_flight_time_s,
-        cfg.dt_s,
-        _BLOCK_STEPS,
-    )
+    one = lambda x, _: (step(x, params, env, cfg), None)
+    return lax.scan(one, s, None, length=_BLOCK_STEPS)[0]
 
 
 def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None) -> FlightResult:

@@ -319,7 +319,7 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
     import jax
 
     from habjax import ensemble
-    from habjax.ground_lookup import GATE_STEPS, ground_bound, ground_bound_m, ground_when_near
+    from habjax.ground_lookup import ground_bound, ground_bound_m, ground_when_near
 
     orog = np.asarray(jb_terrain.fallback.heights_m)
     top = float(ground_bound_m(jb_terrain))
@@ -377,13 +377,10 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
     assert bool(np.all(skip.landed))
     for field in ("land_t_s", "land_lat_deg", "land_lon_deg", "land_alt_m"):
         np.testing.assert_allclose(getattr(skip, field), getattr(plain, field), rtol=1e-12)
-    # The block gate (``gated_steps``: the ground decision once per GATE_STEPS steps, a
-    # flat block checked and redone on the terrain when a member may have reached it):
-    # descents started above the hills (the same compiled programs) land on every step
-    # of a block, in the first block too (no vertical speed yet: the flat block fails
-    # its check and is redone), on the same step as the per-step lookup and at the same
-    # point to rounding (the float32 DEM turns last-bit differences of the programs
-    # into ~1e-6 s).
+    # Descents started above the hills (the same compiled programs; the first steps
+    # have no vertical speed yet) land on the same step as the lookup at every step and
+    # at the same point to rounding (the float32 DEM turns last-bit differences of the
+    # programs into ~1e-6 s).
     landing_steps = []
     for alt in (900.0, 1600.0, 2600.0):
         launch = Launch(36.59, -84.25, alt, T0, phase="descent")
@@ -396,5 +393,4 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
         for field in ("land_lat_deg", "land_lon_deg"):
             np.testing.assert_allclose(getattr(gated, field), getattr(each, field), atol=1e-8)
         np.testing.assert_allclose(gated.land_alt_m, each.land_alt_m, atol=1e-2)
-    assert min(landing_steps) <= GATE_STEPS
-    assert set(np.asarray(landing_steps) % GATE_STEPS) == set(range(GATE_STEPS))
+    assert min(landing_steps) <= 4 and len(set(landing_steps)) >= 8
