@@ -139,17 +139,14 @@ def _bad(name: str) -> st.SearchStrategy[str]:
     return st.one_of(out)
 
 
+# Every numeric and time parameter of the server (the input table), but the float
+# profile's own two: a standard-profile query ignores them, so no value of theirs is bad.
 BAD_PARAMS = [
-    "launch_latitude",
-    "launch_longitude",
-    "launch_altitude",
-    "launch_datetime",
-    "ascent_rate",
-    "burst_altitude",
-    "descent_rate",
-    "ground_altitude",
-    "members",
-    "seed",
+    i.name
+    for i in INPUTS.values()
+    if i.api
+    and i.kind in ("float", "int", "time")
+    and i.name not in {"float_altitude", "stop_datetime"}
 ]
 OTHER_BAD = {  # the string parameters: any value outside their choices
     "profile": st.sampled_from(["", "x", "standard", "float_profile\u0000"]),
