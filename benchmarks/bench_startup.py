@@ -202,6 +202,18 @@ def _child_json(code: str, args: list[str], cache: Path) -> tuple[float, dict]:
     return run.wall, json.loads(run.stdout.strip().splitlines()[-1])
 
 
+def provenance(name: str) -> dict[str, str]:
+    """The head of a result JSON: the benchmark's name, the UTC date, the git commit."""
+    commit = subprocess.run(
+        ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
+    ).stdout.strip()
+    return {
+        "benchmark": name,
+        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "commit": commit,
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--repeats", type=int, default=3)
@@ -253,11 +265,7 @@ def main() -> None:
         )
     shutil.rmtree(tmp, ignore_errors=True)
     out = {
-        "benchmark": "bench_startup",
-        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "commit": subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
-        ).stdout.strip(),
+        **provenance("bench_startup"),
         "machine": {
             "cpus": os.cpu_count(),
             "platform": platform.platform(),

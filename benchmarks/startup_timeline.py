@@ -52,7 +52,7 @@ from typing import Any
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO / "benchmarks"))
 
-from bench_startup import GFS, LAUNCH, PHYSICS  # noqa: E402
+from bench_startup import GFS, LAUNCH, PHYSICS, provenance  # noqa: E402
 
 RESULTS = REPO / "benchmarks" / "results" / "startup_timeline.json"
 
@@ -247,14 +247,7 @@ def main() -> None:
     results.write_text(
         json.dumps(
             {
-                "benchmark": "startup_timeline",
-                "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-                "commit": subprocess.run(
-                    ["git", "rev-parse", "--short", "HEAD"],
-                    cwd=REPO,
-                    capture_output=True,
-                    text=True,
-                ).stdout.strip(),
+                **provenance("startup_timeline"),
                 "members": args.members,
                 "profile": args.profile,
                 "repeats": args.repeats,

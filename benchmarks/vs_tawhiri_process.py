@@ -29,9 +29,7 @@ import json
 import os
 import shutil
 import statistics
-import subprocess
 import sys
-import time
 from pathlib import Path
 from typing import Any
 
@@ -40,7 +38,7 @@ sys.path.insert(0, str(REPO / "benchmarks"))
 
 import bench_startup  # noqa: E402
 import tawhiri_reference as tr  # noqa: E402
-from bench_startup import GFS, LAUNCH, PHYSICS, _env, _fresh, _run  # noqa: E402
+from bench_startup import GFS, LAUNCH, PHYSICS, _env, _fresh, _run, provenance  # noqa: E402
 
 OUT = REPO / "benchmarks" / "results" / "vs_tawhiri_process.json"
 ASTRA_S_PER_TRAJECTORY = 0.52  # issue 12: ASTRA's Monte Carlo trajectory on these cores
@@ -126,11 +124,7 @@ def main() -> int:
             f"{ASTRA_S_PER_TRAJECTORY} s per trajectory"
         )
     result = {
-        "benchmark": "vs_tawhiri_process",
-        "date": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
-        "commit": subprocess.run(
-            ["git", "rev-parse", "--short", "HEAD"], cwd=REPO, capture_output=True, text=True
-        ).stdout.strip(),
+        **provenance("vs_tawhiri_process"),
         "members": args.members,
         "physics_members": None if args.no_physics else args.physics_members,
         "commands": {n: ["habjax", "predict", *c] for n, c in commands.items()},

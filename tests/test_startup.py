@@ -123,9 +123,10 @@ _WATCHED_PREDICT = (
 )
 
 
-def _watched_predict(args: list[str], env: dict[str, str]) -> dict:
+def _python(code: str, args: list[str], env: dict[str, str]) -> str:
+    """``python -c code *args`` in the repository; its stdout (it must exit 0)."""
     child = subprocess.run(
-        [sys.executable, "-c", _WATCHED_PREDICT, "predict", *args],
+        [sys.executable, "-c", code, *args],
         env=env,
         capture_output=True,
         text=True,
@@ -133,7 +134,11 @@ def _watched_predict(args: list[str], env: dict[str, str]) -> dict:
         timeout=600,
     )
     assert child.returncode == 0, child.stderr[-2000:]
-    got = json.loads(child.stdout.strip().splitlines()[-1])
+    return child.stdout
+
+
+def _watched_predict(args: list[str], env: dict[str, str]) -> dict:
+    got = json.loads(_python(_WATCHED_PREDICT, ["predict", *args], env).strip().splitlines()[-1])
     assert got["rc"] == 0
     return got
 
@@ -204,16 +209,7 @@ def _physics_setup_lowers_nothing_when_warm(gfs: str, env: dict[str, str]) -> No
     ``habjax predict --profile physics``), and gives the same fill and parachute."""
     outs = []
     for _ in range(2):
-        child = subprocess.run(
-            [sys.executable, "-c", _PHYSICS_BUILD, gfs],
-            env=env,
-            capture_output=True,
-            text=True,
-            cwd=REPO_ROOT,
-            timeout=600,
-        )
-        assert child.returncode == 0, child.stderr[-2000:]
-        outs.append(child.stdout.split())
+        outs.append(_python(_PHYSICS_BUILD, [gfs], env).split())
     assert int(outs[0][0]) > 0  # the first process compiled (the check can fail)
     assert outs[1][0] == "0"
     assert outs[1][1:] == outs[0][1:]
