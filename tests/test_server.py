@@ -83,7 +83,9 @@ def winds():
 def server(winds):
     app = create_app(winds, batch_sizes=(32,))
     with ServerThread(app, timeout_s=300.0, idle_timeout_s=IDLE_S) as srv:
-        with httpx.Client(base_url=srv.url, timeout=120.0) as client:
+        # No pooled keep-alive: a request racing the server's idle close is reset.
+        no_pool = httpx.Limits(max_keepalive_connections=0)
+        with httpx.Client(base_url=srv.url, timeout=120.0, limits=no_pool) as client:
             yield client, app.state.server, srv
 
 

@@ -46,7 +46,10 @@ def server():
 
     app = create_app(load_wind_source(require_path(GFS_DIR)), batch_sizes=(32,))
     with ServerThread(app, timeout_s=300.0, idle_timeout_s=IDLE_S) as srv:
-        with httpx.Client(base_url=srv.url, timeout=60.0) as client:
+        # No pooled keep-alive: the server closes an idle connection after IDLE_S, and a
+        # request racing that close is reset (seen in CI); each request dials afresh.
+        no_pool = httpx.Limits(max_keepalive_connections=0)
+        with httpx.Client(base_url=srv.url, timeout=60.0, limits=no_pool) as client:
             yield client, srv
 
 
