@@ -24,7 +24,7 @@ from jax import Array
 from habjax import balloon as bmod
 from habjax import drag, parachute
 from habjax.aot import aot_jit
-from habjax.atmosphere import G0_M_S2, gravity, standard_atmosphere
+from habjax.atmosphere import gravity, standard_atmosphere
 from habjax.inputs import InputError, iso, parse_time
 from habjax.state import ASCENT, FLOAT
 from habjax.vehicle import FloatRates, FreeBalloon, Rates, Vehicle
@@ -232,15 +232,6 @@ def _integral_s(z_lo: float, z_hi: float, speed: Callable[[np.ndarray], np.ndarr
     return float(np.trapezoid(1.0 / v, zs))
 
 
-#: One compiled call (not ~50 eager ops, each dispatched and compiled at start-up),
-#: kept compiled across processes (:mod:`habjax.aot`).
-_us76_jit = aot_jit(standard_atmosphere)
-
-
-def _us76(zs: np.ndarray) -> Any:
-    return _us76_jit(np.asarray(zs, jnp.result_type(float)))
-
-
 def _descent_speed(mass_kg: Array, cda_m2: Array, slope: Array, alt_m: Array) -> Array:
     """Terminal speed [m/s] under the parachute in US76 air, ``sqrt(2 m g / (rho CdA))``."""
     rho = standard_atmosphere(alt_m).density
@@ -249,49 +240,6 @@ def _descent_speed(mass_kg: Array, cda_m2: Array, slope: Array, alt_m: Array) ->
 
 
 _descent_speed_jit = aot_jit(_descent_speed)  # one kept program, not ~10 eager ops
-
-
-def _ascent_speed(
-    gas_moles: float, gas: str, balloon_mass_kg: float, payload_mass_kg: float, alt_m: Any, law: Any
-) -> np.ndarray:
-    """:func:`habjax.balloon.ascent_rate` [m/s] for the time bound: the same steady rate,
-    with the air's viscosity from the same kept US76 program as its density (not ~7
-    eager ops of Sutherland's law, each a program lowered in every process)."""
-    air = _us76(alt_m)
-    t, p, rho, mu = (
-        np.asarray(x, np.float64)
-        for x in (air.temperature, air.pressure, air.density, air.viscosity)
-    )
-    lift = bmod.neck_lift_from_gas_moles(gas_moles, balloon_mass_kg, gas) - payload_mass_kg
-    diameter = bmod.volume_diameter(bmod.gas_volume(gas_moles, t, p))
-    return np.asarray(
-        bmod.steady_ascent_rate(max(lift, 0.0) * G0_M_S2, rho, mu, diameter, bmod._host_cd_re(law))
-    )
-
-
-#: Altitudes [m] of the burst-altitude table (:func:`_burst_top_m`): 10 m steps over
-#: the range of :func:`habjax.balloon.burst_altitude`.
-_BURST_TABLE_M = np.linspace(-4999.0, 119000.0, 12_400)
-
-
-def _burst_top_m(gas_moles: float, burst_diameter_m: float) -> float:
-    """:func:`habjax.balloon.burst_altitude` [m] for the time bound, without scipy's
-    root finder (its import alone costs more than the rest of a prediction's set-up):
-    the balloon's volume in US76 air on a 10 m table (one kept program), linearly
-    interpolated at the burst volume (the volume is monotonic in altitude; the
-    interpolation error is millimetres). The balloon's own errors (already larger than
-    its burst diameter) come from :func:`habjax.balloon.burst_altitude`."""
-    v_burst = math.pi / 6.0 * burst_diameter_m**3
-    air = _us76(_BURST_TABLE_M)
-    t, p = np.asarray(air.temperature, np.float64), np.asarray(air.pressure, np.float64)
-    vol = bmod.gas_volume(gas_moles, t, p)
-    if vol[0] >= v_burst:
-        return bmod.burst_altitude(gas_moles, burst_diameter_m)  # raises, naming the field
-    if vol[-1] < v_burst:
-        return math.inf
-    i = int(np.argmax(vol >= v_burst))
-    w = (v_burst - vol[i - 1]) / (vol[i] - vol[i - 1])
-    return float(_BURST_TABLE_M[i - 1] + w * (_BURST_TABLE_M[i] - _BURST_TABLE_M[i - 1]))
 
 
 def flight_time_estimate_s(
@@ -314,15 +262,13 @@ def flight_time_estimate_s(
         t_up = max(top - start_alt_m, 0.0) / float(v.ascent_rate_m_s)
         v0 = float(v.descent_rate_sl_m_s)
         rho0 = parachute.SEA_LEVEL_DENSITY_KG_M3
-        t_down = _integral_s(
-            ground_alt_m, top, lambda z: v0 * np.sqrt(rho0 / np.asarray(_us76(z).density))
-        )
+        t_down = _integral_s(ground_alt_m, top, lambda z: v0 * np.sqrt(rho0 / bmod.us76_air(z)[2]))
     else:
         assert isinstance(v, FreeBalloon)
         b, chute, m = v.balloon, v.parachute, float(v.payload_mass_kg)
         top, t_up = start_alt_m, 0.0
         if start_phase == ASCENT:
-            top = _burst_top_m(float(b.gas_moles), float(b.burst_diameter_m))
+            top = bmod.burst_altitude(float(b.gas_moles), float(b.burst_diameter_m))
             if not math.isfinite(top):
                 return math.inf
             gas_mm = float(b.gas_molar_mass_kg_mol)
@@ -330,7 +276,7 @@ def flight_time_estimate_s(
             t_up = _integral_s(
                 start_alt_m,
                 top,
-                lambda z: _ascent_speed(float(b.gas_moles), gas, float(b.mass_kg), m, z, b.drag),
+                lambda z: bmod.ascent_rate(float(b.gas_moles), gas, float(b.mass_kg), m, z, b.drag),
             )
 
         def down(z: np.ndarray) -> np.ndarray:

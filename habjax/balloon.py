@@ -28,6 +28,7 @@ Physics (host side, NumPy/SciPy, used to set up a flight):
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -42,7 +43,7 @@ from jax.typing import ArrayLike
 
 from habjax import drag
 from habjax.aot import aot_jit
-from habjax.atmosphere import G0_M_S2, standard_atmosphere, sutherland_viscosity
+from habjax.atmosphere import G0_M_S2, standard_atmosphere
 from habjax.catalogue import BALLOON_CATALOGUE, GASES
 from habjax.drag import FitBound
 from habjax.inputs import InputError
@@ -63,6 +64,7 @@ __all__ = [
     "neck_lift_from_gas_moles",
     "ascent_rate",
     "burst_altitude",
+    "us76_air",
     "BurstCalc",
     "burst_calculator",
 ]
@@ -202,18 +204,17 @@ def gas_molar_mass(gas: str) -> float:
 _std_atmosphere = aot_jit(standard_atmosphere)
 
 
-def _us76(alt_m: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """US76 temperature [K], pressure [Pa], density [kg/m^3] as NumPy (one jitted call)."""
+def us76_air(alt_m: ArrayLike) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """US76 temperature [K], pressure [Pa], density [kg/m^3] and viscosity [Pa s] as
+    NumPy float64 (one kept program: no lowering in a warm process)."""
     a = _std_atmosphere(device_array(alt_m, jnp.result_type(float)))
-    return (
-        np.asarray(a.temperature, np.float64),
-        np.asarray(a.pressure, np.float64),
-        np.asarray(a.density, np.float64),
+    return tuple(  # type: ignore[return-value]
+        np.asarray(x, np.float64) for x in (a.temperature, a.pressure, a.density, a.viscosity)
     )
 
 
 def _air(alt_m: float, temperature_k: float | None, pressure_pa: float | None):
-    t_std, p_std, _ = _us76(alt_m)
+    t_std, p_std, _, _ = us76_air(alt_m)
     t = float(t_std) if temperature_k is None else float(temperature_k)
     p = float(p_std) if pressure_pa is None else float(pressure_pa)
     return t, p
@@ -282,13 +283,13 @@ def ascent_rate(
 
     :func:`steady_ascent_rate` with the net force ``free lift x g0`` (free lift [kg], as
     CUSF's calculator) and the balloon's diameter at that altitude. ``cd`` is a constant
-    Cd or an ascent-drag law (:class:`habjax.drag.AscentDrag`, e.g. the engine's).
+    Cd or an ascent-drag law (:class:`habjax.drag.AscentDrag`, e.g. the engine's). Host
+    side without scipy; a warm process lowers no program (the US76 air and the law's
+    ``Cd * Re`` are kept programs).
     """
     free_lift = neck_lift_from_gas_moles(gas_moles, balloon_mass_kg, gas) - payload_mass_kg
-    t, p, rho = _us76(alt_m)
+    t, p, rho, mu = us76_air(alt_m)  # one kept program: no lowering, no eager op
     volume = gas_volume(gas_moles, t, p)
-    # eager, as before (a fused program rounds differently: the fill's bits would move)
-    mu = np.asarray(sutherland_viscosity(device_array(t, jnp.result_type(float))), np.float64)
     force = max(free_lift, 0.0) * G0_M_S2 + 0.0 * volume
     iterations = 1 if not isinstance(cd, drag.AscentDrag) else ASCENT_RATE_ITERATIONS
     rate = steady_ascent_rate(force, rho, mu, volume_diameter(volume), _host_cd_re(cd), iterations)
@@ -296,26 +297,48 @@ def ascent_rate(
     return float(rate) if rate.ndim == 0 else rate
 
 
+#: Altitudes [m] of :func:`burst_altitude`'s table: 10 m steps over its range; inside
+#: the bracketing step, :data:`_BURST_REFINE` heights 1 cm apart.
+_BURST_TABLE_M = np.linspace(-4999.0, 119000.0, 12_400)
+_BURST_REFINE = 1001
+
+
+@functools.cache
+def _burst_table(dtype: str) -> tuple[np.ndarray, np.ndarray]:
+    """US76 T [K] and p [Pa] on :data:`_BURST_TABLE_M` (per process and float width)."""
+    t, p, _, _ = us76_air(_BURST_TABLE_M)
+    return t, p
+
+
 def burst_altitude(gas_moles: float, burst_diameter_m: float) -> float:
     """Altitude [m] (US76) where the balloon's diameter reaches ``burst_diameter_m``.
 
     ``inf`` if it never does below 119 km; ValueError if the filled balloon is already
-    larger than the burst diameter.
+    larger than the burst diameter. The gas volume ``n R T / p`` increases with
+    altitude everywhere in US76 (``d ln(T/p)/dz = (dT/dz + g M / R) / T > 0``), so the
+    root is bracketed on a 10 m table and interpolated on 1 cm steps inside it (the
+    linear interpolation's error: ~1e-13 of the volume, nanometres). NumPy and one kept
+    program: no scipy, no lowering in a warm process.
     """
-    from scipy import optimize  # scipy on demand: keeps `import habjax` lean
-
     v_burst = math.pi / 6.0 * burst_diameter_m**3
-    f = lambda z: _volume(gas_moles, z) - v_burst
-    if f(-4999.0) >= 0:
+    t, p = _burst_table(jnp.dtype(jnp.result_type(float)).name)
+    vol = gas_volume(gas_moles, t, p)
+    if vol[0] >= v_burst:
         raise InputError(
             "burst_diameter",
             burst_diameter_m,
             "larger than the filled balloon",
             f"{burst_diameter_m} m is smaller than the filled balloon",
         )
-    if f(119000.0) < 0:
+    if vol[-1] < v_burst:
         return math.inf
-    return float(optimize.brentq(f, -4999.0, 119000.0, xtol=0.01))
+    i = int(np.searchsorted(vol, v_burst))  # the first height at or above the volume
+    zs = np.linspace(_BURST_TABLE_M[i - 1], _BURST_TABLE_M[i], _BURST_REFINE)
+    t_f, p_f, _, _ = us76_air(zs)
+    vol_f = gas_volume(gas_moles, t_f, p_f)
+    j = min(max(int(np.searchsorted(vol_f, v_burst)), 1), _BURST_REFINE - 1)
+    w = (v_burst - vol_f[j - 1]) / (vol_f[j] - vol_f[j - 1])
+    return float(zs[j - 1] + w * (zs[j] - zs[j - 1]))
 
 
 @dataclass(frozen=True)

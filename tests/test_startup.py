@@ -198,7 +198,7 @@ _PHYSICS_BUILD = (
     "f = habjax.Flight(profile='physics', balloon='k1500', gas='hydrogen', neck_lift_kg=3.4,\n"
     "    payload_mass_kg=2.0, parachute='hemispherical', parachute_diameter_m=1.5)\n"
     "b = build(habjax.Launch(38.0, -76.0, time='2026-05-01T19:00:00Z'), f, w)\n"
-    "print(len(lowered), b.info['gas_moles'], b.info['parachute_cda_m2'])"
+    "print(len(lowered), 'scipy' in sys.modules, b.info['gas_moles'], b.info['parachute_cda_m2'])"
 )
 
 
@@ -212,6 +212,7 @@ def _physics_setup_lowers_nothing_when_warm(gfs: str, env: dict[str, str]) -> No
         outs.append(_python(_PHYSICS_BUILD, [gfs], env).split())
     assert int(outs[0][0]) > 0  # the first process compiled (the check can fail)
     assert outs[1][0] == "0"
+    assert outs[1][1] == "False"  # the burst altitude and ascent rates: no scipy
     assert outs[1][1:] == outs[0][1:]
 
 
@@ -451,20 +452,23 @@ def test_kept_function_composes_with_transformations() -> None:
     assert float(jax.grad(lambda h: kept(h))(1000.0)) < 0.0  # density falls with height
 
 
-def test_time_bounds_burst_altitude_without_scipy_is_the_root_finders() -> None:
-    """The flight-time bound's burst altitude (a 10 m US76 table, interpolated; no
-    scipy import) agrees with :func:`habjax.balloon.burst_altitude` (scipy's brentq,
-    xtol 1 cm) to centimetres, and keeps its errors and its inf."""
+def test_burst_altitude_without_scipy_is_a_root_finders() -> None:
+    """:func:`habjax.balloon.burst_altitude` (a 10 m US76 table, then 1 cm steps; no
+    scipy, the flight-time bound's and the burst calculator's one home) agrees with
+    scipy's brentq on the same US76 volume (xtol 1 um) to a millimetre, and keeps its
+    errors and its inf."""
     import math
 
     import pytest
+    from scipy import optimize
 
-    from habjax import assemble
     from habjax import balloon as bmod
 
     for moles, d_burst in ((181.8, 9.44), (60.0, 6.0), (400.0, 12.0), (181.8, 3.0)):
-        want = bmod.burst_altitude(moles, d_burst)
-        assert abs(assemble._burst_top_m(moles, d_burst) - want) < 0.05, (moles, d_burst)
-    assert assemble._burst_top_m(0.001, 40.0) == math.inf == bmod.burst_altitude(0.001, 40.0)
+        v_burst = math.pi / 6.0 * d_burst**3
+        f = lambda z: bmod.gas_volume(moles, *bmod.us76_air(z)[:2]) - v_burst  # noqa: B023
+        want = optimize.brentq(f, -4999.0, 119000.0, xtol=1e-6)
+        assert abs(bmod.burst_altitude(moles, d_burst) - want) < 1e-3, (moles, d_burst)
+    assert bmod.burst_altitude(0.001, 40.0) == math.inf
     with pytest.raises(ValueError, match="burst diameter"):
-        assemble._burst_top_m(181.8, 1.0)
+        bmod.burst_altitude(181.8, 1.0)
