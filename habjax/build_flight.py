@@ -132,10 +132,9 @@ def build(
         assert flight.float_altitude_m is not None
         veh = FloatRates(a(flight.ascent_rate_m_s), a(flight.float_altitude_m))
     else:
-        if flight.gas_volume_m3 is not None:  # the gas amount of the fill: eager, as before
-            std = _launch_air_eager(wind, launch_time_s, launch)  # (a program fuses: bits)
-        else:  # only the check that the filled balloon is smaller than at its burst
-            std = _launch_air(wind, launch_time_s, launch)
+        # the air of a gas-volume fill and of the check that the balloon is not filled
+        # past its burst diameter
+        std = _launch_air(wind, launch_time_s, launch)
         ascending = launch.phase in ("launch", "ascent")
         if learned is None:
             veh = free_balloon(flight, launch.altitude_m, std, ascending, a, info)
@@ -212,16 +211,9 @@ def _air_at(wind: WindField, t_s: Array, lat_deg: Array, lon_deg: Array, alt_m: 
 _air_at_jit = aot_jit(_air_at)
 
 
-def _launch_air_eager(wind: WindField, launch_time_s: float, launch: Launch) -> tuple[float, float]:
-    """:func:`_launch_air` op by op (each op its own program, ~45 of them: the bits of a
-    gas-volume fill's gas amount as they always were)."""
-    s = wind(launch_time_s, launch.latitude_deg, launch.longitude_deg, launch.altitude_m or 0.0)
-    return float(s.temperature), float(s.pressure)
-
-
 def _launch_air(wind: WindField, launch_time_s: float, launch: Launch) -> tuple[float, float]:
-    """Temperature [K] and pressure [Pa] of the winds at the launch point and time, one
-    kept program (its fused interpolation may differ from the eager one in the last bit)."""
+    """Temperature [K] and pressure [Pa] of the winds at the launch point and time (one
+    kept program: a warm process lowers nothing)."""
     f = jnp.result_type(float)  # float64 with x64; each converted to the grid's dtype inside
     args = (launch_time_s, launch.latitude_deg, launch.longitude_deg, launch.altitude_m or 0.0)
     temperature, pressure = _air_at_jit(wind, *(device_array(x, f) for x in args))
