@@ -6,6 +6,7 @@ altitude from the terrain. Importable from :mod:`habjax.prediction` and :mod:`ha
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 from collections.abc import Callable
@@ -18,7 +19,7 @@ from jax import Array
 
 from habjax.aot import aot_jit
 from habjax.assemble import capacity_s, check_profile, flight_time_estimate_s, free_balloon
-from habjax.inputs import InputError, check, iso, parse_time
+from habjax.inputs import INPUTS, InputError, check, iso, parse_time
 from habjax.spec import Flight, Launch
 from habjax.startup import device_array, prng_key
 from habjax.state import Config, Env, Params
@@ -156,9 +157,10 @@ def build(
     elif not (math.isfinite(max_flight_time_s) and max_flight_time_s > 0):
         raise ValueError(f"max flight time: must be > 0 s, got {max_flight_time_s}")
     config = dict(config)
-    intensity = float(config.pop("turbulence_intensity", 1.0))
-    if not (math.isfinite(intensity) and 0.0 <= intensity <= 10.0):
-        raise ValueError(f"turbulence intensity: must be 0-10 (1 light, 4 severe), got {intensity}")
+    intensity = config.pop("turbulence_intensity", INPUTS["turbulence_intensity"].default)
+    with contextlib.suppress(TypeError, ValueError):  # not a number: check names the field
+        intensity = float(intensity)
+    intensity = check("turbulence_intensity", intensity)  # the table's range
     cfg = Config(
         dt_s=dt,
         max_flight_time_s=capacity_s(float(max_flight_time_s)),

@@ -269,6 +269,9 @@ _TABLE: tuple[Input, ...] = (
           "distributions (implies --profile physics; the server takes a registered name; "
           "a batch row's vehicle column overrides it for that row)",
           kind="text", owner="run", api=True, group=_PHYS, metavar="FILE", per_row=True),
+    Input("turbulence_intensity", "", "Dryden gust multiplier of --turbulence (the seed's "
+          "1 light, 2 moderate, 4 severe)", default=1.0, lo=0.0, hi=10.0, owner="run",
+          group=_PHYS, metavar="X"),
     # --- engine and ensemble --------------------------------------------------------
     Input("winds", "", "GRIB2 / NetCDF file, CUSF .dat directory, sounding (Wyoming CSV, "
           "Iowa JSON, IGRA2) or telemetry log (EOSS, auto_rx, SondeHub); or a forecast: "

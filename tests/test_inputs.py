@@ -192,3 +192,28 @@ def test_api_errors_carry_their_parameter(name):
     with pytest.raises(APIError) as e:
         parse_request(q)
     assert e.value.field == name and e.value.status == 400
+
+
+def test_turbulence_intensity_walks_from_its_flag_to_params(tmp_path, capsys):
+    """``--turbulence-intensity`` is one table entry: the CLI's predict and batch and
+    :func:`habjax.build` refuse a value outside its 0-10 naming it, and a good value
+    arrives in the engine's Params (its multiplier of the Dryden sigmas)."""
+    parser = cli.build_parser()
+    launch = ["--launch-latitude", "52.2", "--launch-longitude", "0.1"]
+    argv = ["predict", *launch, "--profile", "physics", "--balloon", "h1200", "--neck-lift"]
+    argv = [*argv, "2.0", "--turbulence", "--turbulence-intensity"]
+    args = parser.parse_args([*argv, "4"])
+    kw = cli.args.config_from_args(args)
+    built = build(launch_from_args(args), flight_from_args(args), ConstantWind(0.0, 0.0), **kw)
+    assert float(np.asarray(built.params.turbulence_intensity)) == 4.0
+    batch = ["batch", *launch, "--start", T0, "--end", T0, "--members", "2"]
+    batch += ["--out", str(tmp_path / "b.csv"), "--turbulence", "--turbulence-intensity"]
+    for cmd in ([*argv, "10.5"], [*batch, "-1"], [*argv, "nan"]):
+        assert cli.main(cmd) == 2
+        err = capsys.readouterr().err
+        assert "--turbulence-intensity" in err.split("error:", 1)[1], err
+        assert "0.0 to 10.0" in err and "Traceback" not in err
+    for bad in (10.5, math.nan, "severe"):
+        with pytest.raises(InputError) as e:
+            build(Launch(52.2, 0.1), Flight(), turbulence=True, turbulence_intensity=bad)
+        assert e.value.fields == ("turbulence_intensity",)

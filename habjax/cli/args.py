@@ -248,6 +248,7 @@ def add_engine(p: argparse.ArgumentParser) -> None:
     for name in ("dt", "max_flight_time", "terrain", "terrain_fallback"):
         add_input(g, name)
     g.add_argument("--turbulence", action="store_true", help="Dryden gusts (physics profile)")
+    add_input(g, "turbulence_intensity")
     g.add_argument("--coriolis", action="store_true", help="Coriolis force (physics profile)")
     g.add_argument("--float64", action="store_true", help="compute in float64 (slower)")
 
@@ -347,6 +348,15 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
         cfg |= TAWHIRI_COMPAT_CONFIG
     if getattr(args, "turbulence", False):
         cfg["turbulence"] = True
+        cfg["turbulence_intensity"] = args.turbulence_intensity
+    elif getattr(args, "turbulence_intensity", None) != INPUTS["turbulence_intensity"].default:
+        import warnings
+
+        warnings.warn(
+            "--turbulence-intensity is not used without --turbulence; ignored",
+            UserWarning,
+            stacklevel=2,
+        )
     if getattr(args, "coriolis", False):
         cfg["coriolis"] = True
     return cfg
