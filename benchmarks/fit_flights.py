@@ -198,7 +198,7 @@ def main() -> None:
             problem = fit.FitProblem.create(train, settings, joint=True, n_segments=n_seg)
             res = fit.fit_flights(problem, uncertainty=False, references=False)
             print(f"[loo without {f.name}] {res.wall_s:.0f} s, {res.n_iterations} iterations")
-            pv = fit.prediction_values(res, payload_mass_kg=f.payload_mass_kg)
+            pv = fit.prediction_values(res)  # the vehicle's CdA, whatever the payload
             loo[f.name] = {
                 "fit": res.to_dict(),
                 "new_flight_model": {

@@ -379,6 +379,14 @@ class VehiclePrior(eqx.Module):
 # --------------------------------------------------------------------------------------
 
 
+def parachute_population(result: Any) -> Population:
+    """The parachute's population of a fit (:class:`habjax.fit.FitResult`): log-normal
+    over the flights' fitted sea-level CdA_0 [m^2] and their sigmas, not per kilogram of
+    payload (module docstring). A learned vehicle's ``cda``, and the CdA_0 of a flight
+    the fit has not seen in :func:`habjax.fit.prediction_values` (its centre)."""
+    return Population.from_flights(result.values["cda0_m2"], result.sigmas["cda0_m2"], log=True)
+
+
 def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle") -> LearnedVehicle:
     """The vehicle of a joint fit (:func:`habjax.fit.fit_flights`, ``joint=True``) of
     ``flights`` (:class:`habjax.fit.FlightData`, in the fit's order)."""
@@ -456,7 +464,7 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
                 ],
             ),
         ),
-        cda=Population.from_flights(v["cda0_m2"], s["cda0_m2"], log=True),
+        cda=parachute_population(result),
         cda_slope=Population(
             "normal",
             float(np.mean(v["cda_slope"])),

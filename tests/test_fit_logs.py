@@ -227,3 +227,49 @@ def test_joint_fit_of_four_formats_writes_a_vehicle(
     cdas = [row["cda0_m2"] for row in res["per_flight"]]
     assert not veh.cda_per_payload_kg and min(cdas) <= veh.cda.center <= max(cdas)
     assert math.isfinite(veh.drag_covariance[0, 0]) and veh.drag_covariance[0, 0] > 0
+
+
+def _result(cda0_m2: list[float], payload_kg: list[float], rel_sigma: list[float]):
+    """A joint constant-Cd fit's result with these per-flight CdA_0, payloads [kg] and
+    relative sigmas."""
+    n = len(cda0_m2)
+    values = {"cd": np.full(n, 0.3), "fill": np.full(n, 1.02), "cda0_m2": np.asarray(cda0_m2)}
+    values |= {"cda_slope": np.full(n, -0.18), "burst_diameter_m": np.full(n, 9.0)}
+    sigmas = {k: np.asarray(rel_sigma) * v for k, v in values.items()}
+    return fit.FitResult(
+        flights=[f"F{i}" for i in range(n)],
+        payload_mass_kg=payload_kg,
+        settings=fit.FitSettings(cd_model="constant"),
+        joint=True,
+        theta=None,
+        covariance=np.zeros((0, 0)),
+        values=values,
+        sigmas=sigmas,
+        loss=0.0,
+        loss_initial=0.0,
+        n_iterations=0,
+        n_evaluations=0,
+        converged=True,
+        message="",
+        wall_s=0.0,
+        residual_scale={},
+        residual_lag1={},
+    )
+
+
+def test_unseen_flights_parachute_is_the_vehicles_cda_not_scaled_by_payload() -> None:
+    """``fit.prediction_values`` gives a flight the fit has not seen the learned
+    vehicle's parachute, the centre of its sea-level CdA_0 population (precision-weighted
+    over the flights), whatever the payload: with equal relative sigmas the geometric
+    mean of the flights' CdA_0 (the old rule, payload x the per-kg mean, gave the 9.4 kg
+    EOSS-325 payload 8.2 m^2 from these flights, above every one of them); a seen
+    flight keeps its own value."""
+    cdas, payloads = [4.8, 5.8, 6.1, 6.5], [5.5, 9.4, 6.0, 6.2]
+    res = _result(cdas, payloads, [0.02] * 4)
+    got = fit.prediction_values(res)["cda0_m2"]
+    assert got == pytest.approx(math.exp(np.mean(np.log(cdas))), rel=1e-12)
+    uneven = _result(cdas, payloads, [0.005, 0.05, 0.01, 0.2])
+    assert fit.prediction_values(uneven)["cda0_m2"] == learned.parachute_population(uneven).center
+    heavier = _result(cdas, [2 * m for m in payloads], [0.02] * 4)
+    assert fit.prediction_values(heavier)["cda0_m2"] == got
+    assert fit.prediction_values(res, "F1")["cda0_m2"] == 5.8

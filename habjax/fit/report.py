@@ -16,6 +16,7 @@ from habjax.drag import FitBound
 from habjax.fit.data import _GAS
 from habjax.fit.problem import FitProblem
 from habjax.fit.shooting import ascent_law, law_class
+from habjax.learned import parachute_population
 from habjax.state import ASCENT, DESCENT
 
 if TYPE_CHECKING:
@@ -75,9 +76,7 @@ def rms_table(
 # --------------------------------------------------------------------------------------
 
 
-def prediction_values(
-    result: FitResult, flight: str | None = None, payload_mass_kg: float | None = None
-) -> dict[str, Any]:
+def prediction_values(result: FitResult, flight: str | None = None) -> dict[str, Any]:
     """The fitted values for one flight: ``law`` (the ascent-drag law,
     :func:`habjax.fit.ascent_law`), ``fill`` [-], ``cda0_m2`` [m^2], ``cda_slope`` [-] and
     ``burst_diameter_m`` [m] (:func:`habjax.fit.fitted_vehicle` puts them into a vehicle).
@@ -85,9 +84,9 @@ def prediction_values(
     ``flight``: that fitted flight's own values. None: a flight the fit has not seen:
     the shared (or mean; geometric for the leaves fitted as logs) Cd curve and CdA
     slope, the geometric-mean fill, the median burst diameter (an early burst, like
-    EOSS-323's, would pull a mean down), and CdA_0 = ``payload_mass_kg`` times the
-    geometric mean of the fitted CdA_0 per kilogram of payload (a parachute sized to the
-    same sea-level descent rate; without ``payload_mass_kg``, the geometric-mean CdA_0).
+    EOSS-323's, would pull a mean down), and the centre of the parachute's sea-level
+    CdA_0 population, whatever the payload (a learned vehicle's, one home:
+    :func:`habjax.learned.parachute_population`).
     """
     v = result.values
     bounds = _law_bounds(result.settings.cd_model)
@@ -103,18 +102,10 @@ def prediction_values(
         }
     gmean = lambda a: float(np.exp(np.mean(np.log(np.asarray(a)))))
     cd = [gmean(v[b.label]) if b.log else float(np.mean(v[b.label])) for b in bounds]
-    if payload_mass_kg is None:
-        cda0 = gmean(v["cda0_m2"])
-    else:
-        if not (math.isfinite(payload_mass_kg) and payload_mass_kg > 0):
-            raise ValueError(f"payload_mass_kg: must be > 0 kg, got {payload_mass_kg}")
-        cda0 = payload_mass_kg * gmean(
-            np.asarray(v["cda0_m2"]) / np.asarray(result.payload_mass_kg)
-        )
     return {
         "law": ascent_law(jnp.asarray(cd), result.settings.cd_model),
         "fill": gmean(v["fill"]),
-        "cda0_m2": cda0,
+        "cda0_m2": parachute_population(result).center,
         "cda_slope": float(np.mean(v["cda_slope"])),
         "burst_diameter_m": float(np.median(v["burst_diameter_m"])),
     }
