@@ -78,6 +78,7 @@ from jax import Array
 
 from habjax import balloon as bmod
 from habjax import drag as hdrag
+from habjax.copula import FillBurstDependence, fit_fill_burst_dependence
 from habjax.populations import (
     ASTRA_SCALE_RATIO,
     ASTRA_WEIBULL_K,
@@ -150,6 +151,8 @@ class LearnedVehicle:
     cda: Population  # the parachute's sea-level CdA [m^2] (per kg: [m^2/kg], below)
     cda_slope: Population
     burst: BurstLaw
+    # The Gaussian copula of fill and normal burst (habjax.copula; default: independent).
+    fill_burst: FillBurstDependence = field(default_factory=FillBurstDependence)
     # True for a file of the earlier schema: ``cda`` per kg of payload [m^2/kg].
     cda_per_payload_kg: bool = False
     flights: list[dict[str, Any]] = field(default_factory=list)
@@ -203,6 +206,7 @@ class LearnedVehicle:
             ),
             "cda_slope": self.cda_slope.to_json(),
             "burst": self.burst.to_json(),
+            "fill_burst_dependence": self.fill_burst.to_json(),
             "flights": self.flights,
             "fit": self.fit,
         }
@@ -237,6 +241,11 @@ class LearnedVehicle:
             cda_per_payload_kg=cda_key == "cda_per_kg_m2_kg",
             cda_slope=Population.from_json(_get(d, "cda_slope", "vehicle"), "cda_slope"),
             burst=BurstLaw.from_json(_get(d, "burst", "vehicle"), "burst"),
+            fill_burst=FillBurstDependence.from_json(
+                d["fill_burst_dependence"], "fill_burst_dependence"
+            )
+            if "fill_burst_dependence" in d  # files before it: independent
+            else FillBurstDependence(),
             flights=list(d.get("flights", [])),
             fit=dict(d.get("fit", {})),
             habjax_version=str(d.get("habjax_version", "")),
@@ -290,6 +299,8 @@ class LearnedVehicle:
             burst_log_k_sd=a(self.burst.log_k_sd),
             burst_log_scale_sd=a(self.burst.log_scale_sd),
             burst_log_k_scale_corr=a(self.burst.log_k_scale_corr),
+            fill_burst_z=a(self.fill_burst.fisher_z),
+            fill_burst_z_sd=a(self.fill_burst.fisher_z_sd),
         )
 
 
@@ -326,6 +337,8 @@ class VehiclePrior(eqx.Module):
     burst_log_k_sd: Array
     burst_log_scale_sd: Array
     burst_log_k_scale_corr: Array
+    fill_burst_z: Array  # the fill-burst copula's atanh(rho) posterior (habjax.copula)
+    fill_burst_z_sd: Array
 
     def _drag(self, u: Array) -> Array:
         return jnp.where(self.drag_log, jnp.exp(u), u)
@@ -351,12 +364,17 @@ class VehiclePrior(eqx.Module):
         scale_m = self.burst_scale_m * jnp.exp(
             self.burst_log_scale_sd * (rho * zb[0] + jnp.sqrt(1.0 - rho * rho) * zb[1])
         )
+        # The normal burst's uniform from the fill's normal score through the Gaussian
+        # copula (habjax.copula; rho drawn from its posterior), where the vehicle has one.
+        z_fill = jax.random.normal(ks[1], (), dt)
+        zc = jax.random.normal(jax.random.fold_in(key, 3), (2,), dt)
+        rho_c = jnp.tanh(self.fill_burst_z + self.fill_burst_z_sd * zc[0])
+        u_c = jax.scipy.special.ndtr(rho_c * z_fill + jnp.sqrt(1.0 - rho_c * rho_c) * zc[1])
+        uni = jnp.where(self.fill_burst_z_sd > 0, jnp.clip(u_c, 1e-12, 1.0 - 1e-12), uni)
         weibull = scale_m * jnp.power(-jnp.log1p(-uni), 1.0 / k_m)
         return {
             "drag": self._drag(self.drag_mean + self.drag_chol @ z),
-            "fill": jnp.exp(
-                self.log_fill_mu + self.log_fill_sd * t_fill * jax.random.normal(ks[1], (), dt)
-            ),
+            "fill": jnp.exp(self.log_fill_mu + self.log_fill_sd * t_fill * z_fill),
             "cda0_m2": jnp.exp(
                 self.log_cda_mu + self.log_cda_sd * t_cda * jax.random.normal(ks[2], (), dt)
             ),
@@ -425,6 +443,17 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
         burst_unc = weibull_parameter_posterior(
             r_ok, burst_mixture_weights(r_ok, k_w, lam_r, early)
         )
+    phi = [
+        free_lift_fraction(f.neck_lift_kg, f.balloon_mass_kg, f.payload_mass_kg) for f in flights
+    ]
+    fill_pop = Population.from_flights(
+        v["fill"], fill_s, log=True, covariate=("free_lift_fraction", phi)
+    )
+    # The fill residuals and burst ratios of the normal bursts (responsibility > 1/2).
+    fill_res = np.log(np.asarray(v["fill"], float)) - np.log([fill_pop.center_at(c) for c in phi])
+    normal = np.isfinite(ratio)
+    normal[normal] = burst_mixture_weights(ratio[normal], k_w, lam_r, early) > 0.5
+    fill_burst = fit_fill_burst_dependence(fill_res[normal], ratio[normal], k_w, lam_r)
     rows: list[dict[str, Any]] = []
     for i, f in enumerate(flights):
         rows.append(
@@ -452,18 +481,7 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
         drag_values=values,
         drag_log_scale=logs,
         drag_covariance=cov_u,
-        fill=Population.from_flights(
-            v["fill"],
-            fill_s,
-            log=True,
-            covariate=(
-                "free_lift_fraction",
-                [
-                    free_lift_fraction(f.neck_lift_kg, f.balloon_mass_kg, f.payload_mass_kg)
-                    for f in flights
-                ],
-            ),
-        ),
+        fill=fill_pop,
         cda=parachute_population(result),
         cda_slope=Population(
             "normal",
@@ -482,6 +500,7 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
             EARLY_RATIO_LOW,
             *burst_unc,
         ),
+        fill_burst=fill_burst,
         flights=json.loads(json.dumps(rows)),
         fit=json.loads(  # JSON types (tuples become lists), so a file round trip is exact
             json.dumps(

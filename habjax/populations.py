@@ -3,7 +3,7 @@ quantity that changes from flight to flight.
 
 * :func:`hierarchical_normal`: the normal-normal random-effects model (the flights'
   fitted values ``x_i`` with Laplace sigmas ``s_i`` as draws of ``N(mu, tau^2 + s_i^2)``;
-  DerSimonian and Laird 1986, *Controlled Clinical Trials* 7, 177), maximum likelihood;
+  DerSimonian and Laird 1986, *Controlled Clinical Trials* 7, 177), restricted ML;
 * :func:`hierarchical_regression`: the same with a covariate (the fill on the logged
   free-lift fraction, :func:`free_lift_fraction`);
 * :func:`fit_weibull`: the burst-diameter ratio's Weibull law as in ASTRA (Sobester et
@@ -77,10 +77,14 @@ def _num(
 def hierarchical_normal(
     x: Sequence[float] | np.ndarray, s: Sequence[float] | np.ndarray
 ) -> tuple[float, float]:
-    """ML ``(mu, tau)`` of ``x_i ~ N(mu, tau^2 + s_i^2)`` (random effects; tau >= 0).
+    """REML ``(mu, tau)`` of ``x_i ~ N(mu, tau^2 + s_i^2)`` (random effects; tau >= 0).
 
-    ``mu`` is the precision-weighted mean at the ``tau`` that maximises the marginal
-    likelihood (a 1-D bounded search); one value gives ``(x, 0)``.
+    ``tau`` maximises the restricted likelihood (the marginal one plus ``-1/2 ln sum
+    w_i``, ``w_i = 1 / (tau^2 + s_i^2)``: the mean's own uncertainty, so that without
+    errors ``tau`` is the ``n - 1`` sd, the scale a Student-t predictive of ``n - 1``
+    degrees of freedom needs; plain ML gives the ``n``-divisor sd, too narrow by
+    ``sqrt((n - 1) / n)``; Viechtbauer 2005, *J. Educ. Behav. Stat.* 30, 261); ``mu`` is
+    the precision-weighted mean at it (a 1-D bounded search); one value gives ``(x, 0)``.
     """
     xa = np.asarray(x, float)
     sa = np.where(np.isfinite(np.asarray(s, float)), np.asarray(s, float), 0.0)
@@ -96,7 +100,7 @@ def hierarchical_normal(
     def nll(log_tau: float) -> float:
         tau = math.exp(log_tau)
         v = tau * tau + sa * sa
-        return float(0.5 * np.sum(np.log(v) + (xa - mu_of(tau)) ** 2 / v))
+        return float(0.5 * (np.sum(np.log(v) + (xa - mu_of(tau)) ** 2 / v) + np.log(np.sum(1 / v))))
 
     tau = _ml_tau(nll, xa, sa)
     return mu_of(tau), tau

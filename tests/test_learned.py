@@ -24,15 +24,16 @@ REPO = Path(__file__).resolve().parents[1]
 def test_hierarchical_normal_reduces_to_the_textbook_cases() -> None:
     rng = np.random.default_rng(0)
     x = rng.normal(3.0, 0.4, 12)
-    # No measurement error: the ML mean and (ddof 0) standard deviation.
+    # No measurement error: the mean and the unbiased (ddof 1) standard deviation
+    # (REML; ML's ddof 0 made a Student-t predictive of n - 1 dof too narrow).
     mu, tau = vehicle.hierarchical_normal(x, np.zeros_like(x))
     assert mu == pytest.approx(x.mean(), rel=1e-6)
-    assert tau == pytest.approx(x.std(), rel=1e-4)
-    # Equal errors s: tau^2 = var - s^2 (ML), the mean unchanged.
+    assert tau == pytest.approx(x.std(ddof=1), rel=1e-4)
+    # Equal errors s: tau^2 = var - s^2 (REML: ddof 1), the mean unchanged.
     s = 0.2
     mu, tau = vehicle.hierarchical_normal(x, np.full_like(x, s))
     assert mu == pytest.approx(x.mean(), rel=1e-6)
-    assert tau == pytest.approx(math.sqrt(x.var() - s * s), rel=1e-3)
+    assert tau == pytest.approx(math.sqrt(x.var(ddof=1) - s * s), rel=1e-3)
     # Errors larger than the scatter: no between-flight scatter at all.
     assert vehicle.hierarchical_normal(x, np.full_like(x, 5.0))[1] == 0.0
 
@@ -51,7 +52,7 @@ def test_hierarchical_regression_is_least_squares_without_errors() -> None:
     assert tau == pytest.approx(math.sqrt(rss / (c.size - 2)), rel=1e-3)
     mu1, slope1, tau1, _ = vehicle.hierarchical_regression(x, np.zeros_like(x), np.ones(9))
     assert slope1 == 0.0 and mu1 == pytest.approx(x.mean())
-    assert tau1 == pytest.approx(x.std(), rel=1e-3)
+    assert tau1 == pytest.approx(x.std(ddof=1), rel=1e-3)
 
 
 def test_fill_population_follows_its_covariate_inside_the_range_seen() -> None:
@@ -311,3 +312,61 @@ def test_calibration_table_was_written_by_the_current_code() -> None:
     for rec in res["flights"].values():
         for model in ("default", "constant_0.25", "constant_0.30", "vehicle"):
             assert 0.0 <= rec[model]["ascent_rate_m_s"]["pit"] <= 1.0
+
+
+def test_fill_burst_dependence_is_fisher_s_posterior() -> None:
+    """The copula's correlation from the normal bursts' fill residuals and Weibull normal
+    scores: the sample r on the Fisher scale, sd 1 / sqrt(n - 3); none below four."""
+    from habjax.copula import FillBurstDependence, fit_fill_burst_dependence
+
+    rng = np.random.default_rng(7)
+    n, rho = 4000, -0.6
+    z = rng.multivariate_normal([0.0, 0.0], [[1.0, rho], [rho, 1.0]], n)
+    k, lam = 15.0, 1.05
+    ratio = lam * (-np.log(stats.norm.sf(z[:, 1]))) ** (1.0 / k)  # Weibull by its score
+    dep = fit_fill_burst_dependence(0.02 * z[:, 0], ratio, k, lam)
+    assert dep.sample_corr == pytest.approx(rho, abs=0.03)
+    assert dep.fisher_z == pytest.approx(math.atanh(dep.sample_corr))
+    assert dep.fisher_z_sd == pytest.approx(1.0 / math.sqrt(n - 3))
+    assert dep.mean_corr() == pytest.approx(dep.sample_corr, abs=1e-3)
+    few = fit_fill_burst_dependence([0.01, -0.02, 0.0], [1.0, 1.1, 1.05], k, lam)
+    assert few.fisher_z_sd == 0.0 and few.n == 3
+    assert FillBurstDependence.from_json(dep.to_json(), "d") == dep
+    with pytest.raises(ValueError, match=r"fill_burst_dependence\.fisher_z_sd: missing"):
+        FillBurstDependence.from_json({"fisher_z": 0.0}, "fill_burst_dependence")
+
+
+def test_members_draw_fill_and_burst_through_the_copula(tmp_path: Path) -> None:
+    """With a fill-burst dependence the members' marginals stay the populations' (fill
+    log-normal, burst Weibull: KS) and their rank correlation is the copula's, Spearman
+    (6 / pi) asin(rho / 2) averaged over rho's posterior; a file without it (earlier
+    files) reads as independent and draws what it drew before."""
+    from habjax.copula import FillBurstDependence
+
+    base = _vehicle()
+    dep = FillBurstDependence(math.atanh(-0.8), 0.5, -0.8, 5)
+    v = dataclasses.replace(base, fill_burst=dep)
+    back = vehicle.read_vehicle(vehicle.write_vehicle(v, tmp_path / "v.json"))
+    assert back.fill_burst == dep and back.to_json() == v.to_json()
+    nominal = 9.44
+    keys = jax.random.split(jax.random.PRNGKey(8), 20_000)
+
+    def draws(veh: vehicle.LearnedVehicle) -> dict[str, np.ndarray]:
+        prior = veh.prior(6.0, nominal, free_lift_fraction=0.2)
+        return jax.device_get(jax.jit(jax.vmap(prior.draw))(keys))
+
+    d, d0 = draws(v), draws(base)
+    t, w = np.polynomial.hermite_e.hermegauss(40)
+    rho = np.tanh(dep.fisher_z + dep.fisher_z_sd * t)
+    spearman = float(np.sum(w * 6.0 / math.pi * np.arcsin(rho / 2.0)) / np.sum(w))
+    got = stats.spearmanr(d["fill"], d["burst_diameter_m"]).statistic
+    assert got == pytest.approx(spearman, abs=0.02) and got < -0.6
+    assert abs(stats.spearmanr(d0["fill"], d0["burst_diameter_m"]).statistic) < 0.03
+    burst = stats.weibull_min(12.0, scale=1.02 * nominal).cdf
+    assert stats.kstest(d["burst_diameter_m"], burst).pvalue > 1e-3
+    np.testing.assert_array_equal(d["fill"], d0["fill"])
+    old = v.to_json()
+    del old["fill_burst_dependence"]
+    legacy = vehicle.LearnedVehicle.from_json(old)
+    assert legacy.fill_burst == FillBurstDependence()
+    np.testing.assert_array_equal(draws(legacy)["burst_diameter_m"], d0["burst_diameter_m"])
