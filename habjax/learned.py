@@ -6,8 +6,9 @@ from flight to flight (fill correction, the parachute's sea-level CdA and its al
 slope, burst diameter). Each per-flight quantity is summarised hierarchically:
 the flights' fitted values ``x_i`` with their Laplace sigmas ``s_i`` are taken as draws
 of ``N(mu, tau^2 + s_i^2)`` and ``mu`` and the between-flight scatter ``tau`` are the
-maximum-likelihood values (the normal-normal random-effects model; DerSimonian and
-Laird 1986, *Controlled Clinical Trials* 7, 177), on the log scale for positive
+restricted maximum-likelihood values (the normal-normal random-effects model;
+DerSimonian and Laird 1986, *Controlled Clinical Trials* 7, 177; REML so that ``tau`` is
+the ``n - 1`` scatter a Student-t of ``n - 1`` dof needs), on the log scale for positive
 quantities. The burst diameter, as a ratio to the catalogue's nominal burst diameter of
 each flight's balloon (so it transfers between sizes), follows a Weibull law as in
 ASTRA (Sobester et al. 2014, *J. Aircraft* 51, 1151; ASTRA ships shape k = 14.36): its
@@ -21,7 +22,7 @@ handful of normal bursts still leaves an early one a probability; a new burst is
 from the Weibull averaged over its shape's and scale's posterior
 (:func:`~habjax.populations.weibull_parameter_posterior`: five normal bursts pin the
 scale to ~3 % and the shape to ~30 %, which widens the law's tails). A new flight's fill
-and CdA per kilogram are Student-t on the log scale (n - 2 and n - 1 degrees of freedom,
+and CdA are Student-t on the log scale (n - 2 and n - 1 degrees of freedom,
 scale ``tau sqrt(1 + 1/n)``): the predictive law of one more draw when the scatter
 itself is estimated from n flights.
 
@@ -40,7 +41,10 @@ fit (unconstrained: log Cds, log width; the curve's covariance given the per-fli
 values, since its level and the fills are degenerate: see
 :func:`_conditional_covariances`), and its fill, CdA and burst diameter from these
 distributions (:class:`VehiclePrior`, :meth:`VehiclePrior.draw`), instead of the
-hand-set :class:`habjax.ensemble.Uncertainty` fractions for those quantities.
+hand-set :class:`habjax.ensemble.Uncertainty` fractions for those quantities. Fill and
+normal burst are not drawn independently: over the EOSS flights a fill below its line
+goes with a larger burst diameter, and a Gaussian copula with the correlation the
+training flights show (its Fisher-z posterior, :mod:`habjax.copula`) carries that.
 
 File schema (``"schema": "habjax-vehicle/1"``; every number SI, units in the names):
 ``name``, ``habjax_version``, ``created_utc``; ``ascent_drag``: ``law`` (``"crisis"`` or
@@ -56,6 +60,8 @@ absent: log-normal);
 "log_k_sd", "log_scale_sd", "log_k_scale_corr"}`` (``scale_m``: the Weibull scale of the
 absolute diameter, for a balloon without a catalogue value; the early part and the
 parameters' posterior sds and correlation optional, absent: 0);
+``fill_burst_dependence``: ``{"copula": "gaussian", "fisher_z", "fisher_z_sd",
+"mean_corr", "sample_corr", "n"}`` (optional; absent: independent);
 ``flights``: one object per flight (name, format, masses, gas, balloon, fitted values and
 sigmas, burst altitude); ``fit``: the settings and convergence of the fit.
 """
@@ -314,8 +320,10 @@ class VehiclePrior(eqx.Module):
     (:class:`~habjax.populations.BurstLaw`: with probability ``burst_early_frac``
     uniform on ``[burst_early_lo_m, burst_early_hi_m]``, else Weibull by the inverse CDF
     of a uniform, its ``ln k`` and ``ln scale`` first drawn from their posterior,
-    ``burst_log_*``: the posterior predictive). ``mean`` gives the nominal (medians, the
-    MAP Weibull's median).
+    ``burst_log_*``: the posterior predictive; where ``fill_burst_z_sd`` > 0 that uniform
+    is ``Phi(rho z_fill + sqrt(1 - rho^2) z')`` of the fill's own normal draw, ``atanh
+    rho ~ N(fill_burst_z, fill_burst_z_sd^2)``: :mod:`habjax.copula`). ``mean`` gives
+    the nominal (medians, the MAP Weibull's median).
     """
 
     drag_mean: Array
