@@ -141,6 +141,41 @@ def _kahan_add(total: Array, comp: Array, inc: Array) -> tuple[Array, Array]:
     return t, (t - total) - y
 
 
+def record_events(state: State, land: bool = True) -> State:
+    """The state with the events its phase implies recorded at its own point.
+
+    A step that ends on an event leaves the member exactly on it (the step is cut
+    there), so a member in descent without a burst time has just burst (or ended its
+    float) at the state's point, and a landed member without a landing time has landed
+    there. The step records them from the carried state at the start of the next step
+    (the burst) or :func:`_result` (both), not from the new point it has just computed:
+    XLA:CPU copies that point's arithmetic into each output that reads it, and the eight
+    event outputs were a quarter of the step's operations (benchmarks/PROFILE.md step 5).
+    A landing on a ground function is recorded by the step itself (its event point is
+    the step's start, kept for :func:`settle_landing`). ``land`` False: the burst only
+    (inside the loop: a landed member is frozen there).
+    """
+    ev = state.events
+    point = (state.t_s, state.lat_deg, state.lon_deg, state.alt_m)
+    burst = (state.phase == DESCENT) & jnp.isnan(ev.burst_t_s)
+    b = [jnp.where(burst, p, o) for p, o in zip(point, ev_burst(ev), strict=True)]
+    la = list(ev_land(ev))
+    if land:
+        landed = (state.phase == LANDED) & jnp.isnan(ev.land_t_s)
+        la = [jnp.where(landed, p, o) for p, o in zip(point, la, strict=True)]
+    return dataclasses.replace(state, events=Events(*b, *la))
+
+
+def ev_burst(ev: Events) -> tuple[Array, Array, Array, Array]:
+    """``(t, lat, lon, alt)`` of the burst (NaN until it happened)."""
+    return ev.burst_t_s, ev.burst_lat_deg, ev.burst_lon_deg, ev.burst_alt_m
+
+
+def ev_land(ev: Events) -> tuple[Array, Array, Array, Array]:
+    """``(t, lat, lon, alt)`` of the landing or end (NaN until it happened)."""
+    return ev.land_t_s, ev.land_lat_deg, ev.land_lon_deg, ev.land_alt_m
+
+
 def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     """Advance one member by one step ``cfg.dt_s`` (or to an event inside it).
 
@@ -149,6 +184,7 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     the next phase. Ended members, and members past the flight-time bound, are returned
     unchanged.
     """
+    state = record_events(state, land=False)  # the burst the last step ended on
     dtype = state.alt_m.dtype
     phase = state.phase
     dt: float | Array = cfg.dt_s
@@ -235,27 +271,18 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
         alt_n = jnp.where(land_hit, ground1, alt_n)
 
     ev = state.events
-    is_burst = hit & (phase_n == DESCENT) & (phase != DESCENT)
-    ended = hit & (phase_n == LANDED)
-    land_at: tuple[Array, ...] = (t_n, lat_n, lon_n, alt_n)
     if deferred:
+        # The landing on a ground function: the landing step's start, for settle_landing.
+        ended = hit & (phase_n == LANDED)
         start = (state.t_s, state.lat_deg, state.lon_deg, state.alt_m)
-        land_at = tuple(jnp.where(land_hit, a, b) for a, b in zip(start, land_at, strict=True))
-    ev = Events(
-        *(
-            jnp.where(flag, val, old).astype(dtype)
-            for flag, val, old in (
-                (is_burst, t_n, ev.burst_t_s),
-                (is_burst, lat_n, ev.burst_lat_deg),
-                (is_burst, lon_n, ev.burst_lon_deg),
-                (is_burst, alt_n, ev.burst_alt_m),
-                (ended, land_at[0], ev.land_t_s),
-                (ended, land_at[1], ev.land_lat_deg),
-                (ended, land_at[2], ev.land_lon_deg),
-                (ended, land_at[3], ev.land_alt_m),
-            )
+        land_at = tuple(
+            jnp.where(land_hit, a, b)
+            for a, b in zip(start, (t_n, lat_n, lon_n, alt_n), strict=True)
         )
-    )
+        land = (
+            jnp.where(ended, v, o).astype(dtype) for v, o in zip(land_at, ev_land(ev), strict=True)
+        )
+        ev = Events(*ev_burst(ev), *land)
     new = State(
         t_s=t_n.astype(dtype),
         lat0_deg=state.lat0_deg,
@@ -284,6 +311,7 @@ _BLOCK_STEPS = 16
 
 
 def _result(state: State, params: Params, trajectory: dict[str, Array] | None) -> FlightResult:
+    state = record_events(state)  # an event the last step ended on
     ev = state.events
     landed_or_ended = state.phase == LANDED
     burst = ~jnp.isnan(ev.burst_t_s)
@@ -416,7 +444,9 @@ def run_steps(
 
     final, traj = lax.scan(body, state0, None, length=n_steps)
     first = snap(state0)
-    return final, jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, traj)
+    return record_events(final), jax.tree.map(
+        lambda a, b: jnp.concatenate([a[None], b]), first, traj
+    )
 
 
 def _with_ground_bound(env: Env) -> Env:
