@@ -166,21 +166,50 @@ def _vertical_rate(params: Params, phase: Array, alt_m: Array, cfg: Config) -> A
     )
 
 
+#: Offset of the two Gauss-Legendre nodes from the step's midpoint, in steps [-].
+GAUSS_OFFSET = 0.5 / float(np.sqrt(3.0))
+
+
 def constant_rate_motion(
     state: State, params: Params, env: Env, cfg: Config, dt: float | Array
 ) -> tuple[Array, Array, Array]:
-    """ENU displacement, end velocity and inside-flag of a constant-rate step."""
+    """ENU displacement, end velocity and inside-flag of a constant-rate step.
+
+    The horizontal displacement is ``dt`` times the wind along the step: at the midpoint
+    predictor (the position half a step ahead along the previous step's velocity) or,
+    in the ascent with :attr:`Config.ascent_dt_s` set, the mean of the winds at the two
+    Gauss-Legendre nodes ``1/2 -+ 1/(2 sqrt 3)`` of the step (fourth order where the
+    wind is smooth; two lookups per step, as two midpoint steps of half the length, so
+    the longer climb step samples the profile as densely as ``dt_s`` does). The
+    vertical motion of the climb is exact (a constant rate); the descent rate is taken
+    at the predicted midpoint altitude. Other phases keep the midpoint rule (both nodes
+    on the midpoint: the same arithmetic).
+    """
     dtype = state.alt_m.dtype
-    half = 0.5 * dt
     vz_now = _vertical_rate(params, state.phase, state.alt_m, cfg)
-    alt_mid = state.alt_m + half * vz_now
-    pred = jnp.stack([half * state.vel_m_s[0], half * state.vel_m_s[1], half * vz_now])
-    lat_mid, lon_mid, _ = displace(
-        state.lat_deg, state.lon_deg, state.alt_m, pred, earth=cfg.earth_model
-    )
-    u, v, inside = env.wind.uv(
-        wind_time(params, state.t_s + half), lat_mid, lon_mid, alt_mid, params.member
-    )
+
+    def wind_at(c: float | Array) -> tuple[Array, Array, Array, Array]:
+        """Wind [m/s] and inside-flag at the fraction ``c`` of the step, and the
+        predicted altitude [m] there."""
+        h = c * dt
+        alt_c = state.alt_m + h * vz_now
+        pred = jnp.stack([h * state.vel_m_s[0], h * state.vel_m_s[1], h * vz_now])
+        lat_c, lon_c, _ = displace(
+            state.lat_deg, state.lon_deg, state.alt_m, pred, earth=cfg.earth_model
+        )
+        u, v, inside = env.wind.uv(
+            wind_time(params, state.t_s + h), lat_c, lon_c, alt_c, params.member
+        )
+        return u, v, inside, alt_c
+
+    if cfg.ascent_dt_s is None:
+        u, v, inside, alt_mid = wind_at(0.5)
+    else:
+        g = jnp.where(state.phase == ASCENT, GAUSS_OFFSET, 0.0).astype(dtype)
+        ua, va, ia, _ = wind_at(0.5 - g)
+        ub, vb, ib, _ = wind_at(0.5 + g)
+        u, v, inside = 0.5 * (ua + ub), 0.5 * (va + vb), ia & ib
+        alt_mid = state.alt_m + (0.5 * dt) * vz_now
     u = u + state.wind_err_m_s[0]
     v = v + state.wind_err_m_s[1]
     vz = _vertical_rate(params, state.phase, alt_mid, cfg)

@@ -60,9 +60,10 @@ class Config(eqx.Module):
             drag update); 2-10 s is usual.
         ascent_dt_s: time step [s] of the constant-rate ascent (``Rates``,
             ``FloatRates``), where the vertical motion is exact and the wind changes
-            slowly along the climb; None (default): ``dt_s`` throughout, as Tawhiri.
-            Physics mode ignores it. Accuracy against ``dt_s`` 60 s and Tawhiri:
-            ``benchmarks/PROFILE.md`` step 4.
+            slowly along the climb; the climb then takes its wind at the step's two
+            Gauss-Legendre nodes (two lookups a step). None (default): ``dt_s``
+            throughout, as Tawhiri. Physics mode ignores it. Accuracy against ``dt_s``
+            60 s and Tawhiri: ``benchmarks/PROFILE.md`` step 5.
         max_flight_time_s: the longest flight the compiled program can fly [s] (its scan
             length; :func:`habjax.prediction.build` rounds it up to a few buckets so that
             requests do not recompile). The flight's own bound is the runtime

@@ -29,11 +29,12 @@ def test_same_model_reproduces_tawhiri(rows):
 
 
 def test_longer_ascent_step_stays_close(rows):
-    """``ascent_dt_s`` 120 s (Tawhiri's model otherwise): the landings move by at most
-    a few hundred metres against Tawhiri and against the dt 60 s climb."""
+    """``ascent_dt_s`` 120 s (Tawhiri's model otherwise; the climb's two-point Gauss
+    rule): the landings stay within 150 m of Tawhiri and 80 m of the dt 60 s climb (the
+    midpoint rule at 120 s missed by up to 244 and 268 m)."""
     for r in rows:
-        assert r["ascent120"]["distance_m"] < 300.0, r
-        assert r["ascent120"]["from_compat_m"] < 300.0, r
+        assert r["ascent120"]["distance_m"] < 150.0, r
+        assert r["ascent120"]["from_compat_m"] < 80.0, r
         assert abs(r["ascent120"]["flight_time_s"] - r["compat"]["flight_time_s"]) < 1.0
 
 
