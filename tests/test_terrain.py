@@ -138,6 +138,39 @@ def test_gfs_orog_values(gfs_orog):
     assert a == pytest.approx(b, abs=1e-3)
 
 
+def test_global_lookup_is_bilinear_across_the_seam(gfs_orog, jb):
+    """The four-corner lookup on the global orog equals SciPy's bilinear interpolation of
+    the grid with its first column repeated at 360 E, on both sides of the seam and on
+    it; a point a few float32 ulps west of a regional grid is outside it (the remainder
+    keeps the 360 that ``jnp.mod`` rounds to: the fallback answers, as before)."""
+    h = np.asarray(gfs_orog.heights_m, np.float64)
+    lat_n = float(gfs_orog.lat0_deg) + float(gfs_orog.dlat_deg) * np.arange(h.shape[0])
+    lon_n = float(gfs_orog.dlon_deg) * np.arange(h.shape[1] + 1)
+    ref = RegularGridInterpolator((lat_n, lon_n), np.concatenate([h, h[:, :1]], axis=1))
+    rng = np.random.default_rng(7)
+    lat = rng.uniform(-89.0, 89.0, 4000)
+    lon = np.r_[rng.uniform(-180.0, 180.0, 3000), rng.uniform(-3.0, 3.0, 1000)]
+    lon[:10] = [0.0, -2.5, 357.5 - 360.0, -1e-9, 2.5, -180.0, 179.99, -0.3, 0.3, 1.25]
+    # Away from the node lines: within 1e-4 of a cell the lookup snaps onto the node.
+    fy, fx = ((lat - lat_n[0]) / 2.5) % 1.0, (lon % 360.0 / 2.5) % 1.0
+    off = (np.minimum(fy, 1 - fy) > 2e-4) & (np.minimum(fx, 1 - fx) > 2e-4)
+    got = gfs_orog.height(lat, lon)
+    np.testing.assert_allclose(got[off], ref(np.c_[lat, lon % 360.0])[off], atol=1e-6)
+    np.testing.assert_allclose(got[:10], ref(np.c_[lat, lon % 360.0])[:10], atol=1e-6)
+    t = Terrain(
+        jnp.asarray(np.asarray(jb["z"], np.float32)),
+        jnp.asarray(np.float32(jb["lat"][0])),
+        jnp.asarray(np.float32(jb["lat"][1] - jb["lat"][0])),
+        jnp.asarray(np.float32(jb["lon"][0])),
+        jnp.asarray(np.float32(jb["lon"][1] - jb["lon"][0])),
+        outside_m=-1.0,
+    )
+    west = np.nextafter(np.float32(jb["lon"][0]), np.float32(-180.0))
+    lat0 = jnp.float32(jb["lat"][100])
+    assert float(t(lat0, jnp.float32(west))) == -1.0
+    assert float(t(lat0, jnp.float32(jb["lon"][0]))) == pytest.approx(jb["z"][100, 0], abs=1.0)
+
+
 def test_mosaic_prefers_the_finest_and_window_is_small(dem_dir, jb):
     """The directory mosaic: the 3" sources over Jacksboro, the 2' one over the coast,
     and only the box's nodes in memory."""

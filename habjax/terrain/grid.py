@@ -27,7 +27,7 @@ import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
-from jax import Array, lax
+from jax import Array
 from jax.typing import ArrayLike
 
 from habjax.terrain.errors import TerrainError
@@ -35,6 +35,16 @@ from habjax.terrain.errors import TerrainError
 __all__ = ["Terrain", "TerrainError", "terrain_from_grid"]
 
 _SNAP = 1e-4  # fraction of a cell treated as on the node [-]
+
+
+def _mod_360(x_deg: Array) -> Array:
+    """``jnp.mod(x_deg, 360)`` [deg], bitwise for normal ``|x_deg| < 720`` (and within [0, 360]
+    for any finite value), without the remainder that XLA:CPU lowers to one scalar
+    ``fmod`` call per point (about 13 ns, a quarter of a lookup). Unlike
+    :func:`habjax.geodesy.mod_360` it keeps the 360 that a tiny negative value rounds to,
+    as ``jnp.mod`` does (a point just west of a grid stays outside it)."""
+    r = x_deg - 360.0 * jnp.floor(x_deg / 360.0)
+    return jnp.where(r < 0.0, r + 360.0, r)
 
 
 class Terrain(eqx.Module):
@@ -84,27 +94,23 @@ class Terrain(eqx.Module):
         n, m = self.shape
         dtype = jnp.result_type(lat_deg, lon_deg, float)
         y = (lat_deg - self.lat0_deg.astype(dtype)) / self.dlat_deg.astype(dtype)
-        x = jnp.mod(lon_deg - self.lon0_deg.astype(dtype), 360.0) / self.dlon_deg.astype(dtype)
+        x = _mod_360(lon_deg - self.lon0_deg.astype(dtype)) / self.dlon_deg.astype(dtype)
         i = jnp.clip(jnp.floor(y), 0, n - 2).astype(jnp.int32)
         fy = jnp.clip(y - i, 0.0, 1.0)
         if self.global_lon:
             j = jnp.clip(jnp.floor(x), 0, m - 1).astype(jnp.int32)
-            j1 = jnp.where(j + 1 >= m, 0, j + 1)
             inside_x = jnp.ones_like(x, bool)
         else:
             j = jnp.clip(jnp.floor(x), 0, m - 2).astype(jnp.int32)
-            j1 = j + 1
             inside_x = x <= m - 1 + _SNAP
         fx = jnp.clip(x - j, 0.0, 1.0)
+        # Four corner gathers: under vmap four scalar gathers, about 3x cheaper on CPU
+        # than one gather of the 2x2 block (DEM + orog chain: 10 against 33 ns per point,
+        # 10^4 points, load 9, 2026-12-16), and the same values.
         h = self.heights_m
-        if self.global_lon:
-            h00, h01 = h[i, j].astype(dtype), h[i, j1].astype(dtype)
-            h10, h11 = h[i + 1, j].astype(dtype), h[i + 1, j1].astype(dtype)
-        else:
-            # One 2x2 block per point: under vmap a single gather, far cheaper on CPU
-            # than four corner gathers (measured: benchmarks/bench_terrain.py).
-            blk = lax.dynamic_slice(h, (i, j), (2, 2)).astype(dtype)
-            h00, h01, h10, h11 = blk[0, 0], blk[0, 1], blk[1, 0], blk[1, 1]
+        j1 = jnp.where(j + 1 >= m, 0, j + 1) if self.global_lon else j + 1
+        h00, h01 = h[i, j].astype(dtype), h[i, j1].astype(dtype)
+        h10, h11 = h[i + 1, j].astype(dtype), h[i + 1, j1].astype(dtype)
         # A node next to a void (or the grid's edge) keeps its own value: a zero weight
         # must not let the NaN through (within _SNAP of a cell, about 1 cm at 3").
         blend = lambda a, b, w: jnp.where(
@@ -120,7 +126,7 @@ class Terrain(eqx.Module):
         lon = jnp.asarray(lon_deg)
         dtype = jnp.result_type(lat, lon, float)
         lat, lon = lat.astype(dtype), lon.astype(dtype)
-        if lat.ndim or lon.ndim:  # the 2x2 block slice takes one point at a time
+        if lat.ndim or lon.ndim:  # one point at a time, vmapped
             lat, lon = jnp.broadcast_arrays(lat, lon)
             flat = jax.vmap(self.__call__)(lat.ravel(), lon.ravel())
             return flat.reshape(lat.shape)
