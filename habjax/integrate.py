@@ -192,11 +192,17 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
         dt = jnp.where(phase == ASCENT, cfg.ascent_dt_s, cfg.dt_s).astype(dtype)
     # The step's noise, from the member's key and the step number: the same whatever the
     # chunking (habjax.step_noise: an unrolled hash, not jax.random's rolled CPU loop).
-    # Wind error: stream 0 (one hash); gusts: streams 1-2.
+    # Wind error: stream 0 (one hash); gusts: streams 1-2. Both drawn by one call when
+    # both run (the same numbers): two calls were two fusions that each hashed all five
+    # lanes of the noise vector (benchmarks/PROFILE.md, step 5).
     noise = jnp.zeros((5,), dtype)
-    if cfg.wind_error:
+    gusts = cfg.turbulence and isinstance(params.vehicle, FreeBalloon)
+    if cfg.wind_error and gusts:
+        z = step_normals(params.key, state.step, 5, dtype, stream=0)
+        noise = jnp.concatenate([z[2:], z[:2]])
+    elif cfg.wind_error:
         noise = noise.at[3:].set(step_normals(params.key, state.step, 2, dtype, stream=0))
-    if cfg.turbulence and isinstance(params.vehicle, FreeBalloon):
+    elif gusts:
         noise = noise.at[:3].set(step_normals(params.key, state.step, 3, dtype, stream=1))
     if isinstance(params.vehicle, FreeBalloon):
         motion = physics_motion(state, params, env, cfg, cfg.dt_s, noise)

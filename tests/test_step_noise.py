@@ -54,3 +54,15 @@ def test_deterministic_per_key_and_step_and_key_dependent():
     keys = jax.random.split(jax.random.PRNGKey(0), 20_000)
     z = np.asarray(jax.vmap(lambda k: step_normals(k, jnp.int32(5), 5, jnp.float32))(keys))
     assert abs(np.corrcoef(z[:-1, 0], z[1:, 0])[0, 1]) < 4.5 / np.sqrt(len(z))
+
+
+def test_one_draw_of_five_is_the_wind_error_and_gust_streams():
+    # integrate.step draws a step's five normals in one call when both processes run:
+    # the same numbers as the wind error's stream 0 (two) and the gusts' streams 1-2.
+    key = jax.random.PRNGKey(3)
+    for s in (0, 1, 17, 2**20):
+        z = np.asarray(step_normals(key, jnp.int32(s), 5, jnp.float64))
+        werr = np.asarray(step_normals(key, jnp.int32(s), 2, jnp.float64, stream=0))
+        gust = np.asarray(step_normals(key, jnp.int32(s), 3, jnp.float64, stream=1))
+        np.testing.assert_array_equal(z[:2], werr)
+        np.testing.assert_array_equal(z[2:], gust)
