@@ -30,6 +30,9 @@ __all__ = ["build", "resolve_launch", "default_wind", "DEFAULT_DT_S", "DEFAULT_F
 
 DEFAULT_FLIGHT_BOUND_S = 8.0 * 3600.0  # the flight-time bound is never below this [s]
 DEFAULT_DT_S = {"standard": 60.0, "float": 60.0, "physics": 30.0}
+#: Physics profile: the ascent above 15 km in steps of this many dt (Config field
+#: ``stratosphere_step_factor``; benchmarks/PROFILE.md step 5, physics).
+PHYSICS_STRATOSPHERE_STEP_FACTOR = 3.0
 
 
 def default_wind() -> WindField:
@@ -69,9 +72,10 @@ def build(
 ) -> _Built:
     """Validate and convert a launch + flight into the engine's ``Params``, ``Config``
     and ``Env``. ``config`` passes further :class:`Config` fields (turbulence, coriolis,
-    ...). ``terrain`` (a :class:`habjax.terrain.Terrain` or a DEM path) is the ground
-    the flight lands on (it replaces ``ground_fn``). Raises ValueError naming the field
-    for anything out of range."""
+    ...; the physics profile's ``stratosphere_step_factor`` is 3 unless given, at most
+    600 s / dt). ``terrain`` (a :class:`habjax.terrain.Terrain` or a DEM path) is the
+    ground the flight lands on (it replaces ``ground_fn``). Raises ValueError naming the
+    field for anything out of range."""
     if "balloon_cd_model" in config:  # taken as the flight's
         flight = dataclasses.replace(flight, balloon_cd_model=config.pop("balloon_cd_model"))
     learned = None
@@ -161,6 +165,9 @@ def build(
     with contextlib.suppress(TypeError, ValueError):  # not a number: check names the field
         intensity = float(intensity)
     intensity = check("turbulence_intensity", intensity)  # the table's range
+    if flight.profile == "physics":
+        factor = max(1.0, min(PHYSICS_STRATOSPHERE_STEP_FACTOR, 600.0 / dt))
+        config.setdefault("stratosphere_step_factor", factor)
     cfg = Config(
         dt_s=dt,
         max_flight_time_s=capacity_s(float(max_flight_time_s)),

@@ -59,6 +59,7 @@ from habjax.state import (
     ASCENT,
     DESCENT,
     LANDED,
+    STRATOSPHERE_ALT_M,
     Config,
     Env,
     Events,
@@ -205,7 +206,11 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     elif gusts:
         noise = noise.at[:3].set(step_normals(params.key, state.step, 3, dtype, stream=1))
     if isinstance(params.vehicle, FreeBalloon):
-        motion = physics_motion(state, params, env, cfg, cfg.dt_s, noise)
+        if cfg.stratosphere_step_factor != 1.0:  # the climb above 15 km: longer steps
+            upper = (phase == ASCENT) & (state.alt_m > STRATOSPHERE_ALT_M)
+            long_dt = cfg.stratosphere_step_factor * cfg.dt_s
+            dt = jnp.where(upper, long_dt, cfg.dt_s).astype(dtype)
+        motion = physics_motion(state, params, env, cfg, dt, noise)
         disp, vel1, air1, gust1, inside, (d0, d1) = motion
     else:
         disp, vel1, inside = constant_rate_motion(state, params, env, cfg, dt)

@@ -265,9 +265,10 @@ def _exp_euler(
 
 
 def _drag_relax(
-    vr0: Array, a_ext: Array, lam0: Array, speed0: Array, dt: float, q: Array
+    vr0: Array, a_ext: Array, lam0: Array, speed0: Array, hs: tuple[float | Array, ...], q: Array
 ) -> tuple[Array, Array]:
-    """Relative velocity and displacement after ``dt`` under drag and ``a_ext``.
+    """Relative velocity and displacement after the sub-steps ``hs`` [s] (their sum is
+    the step) under drag and ``a_ext``.
 
     Sub-steps (:func:`substeps`) re-scale the drag rate with the speed as
     ``lam = lam0 (|v| / |v0|)^q`` (``q`` from the step start: 1 is quadratic drag), so a
@@ -279,7 +280,7 @@ def _drag_relax(
     log_s0 = jnp.log(jnp.maximum(speed0, SPEED_FLOOR_M_S))
     vr, speed, lam = vr0, speed0, lam0
     disp = jnp.zeros_like(vr0)
-    for i, h in enumerate(substeps(dt)):
+    for i, h in enumerate(hs):
         if i > 0:
             speed = safe_norm(vr)
             log_s = jnp.log(jnp.maximum(speed, SPEED_FLOOR_M_S))
@@ -290,10 +291,14 @@ def _drag_relax(
 
 
 def physics_motion(
-    state: State, params: Params, env: Env, cfg: Config, dt: float, noise: Array
+    state: State, params: Params, env: Env, cfg: Config, dt: float | Array, noise: Array
 ) -> tuple[Array, Array, Array, Array, Array, tuple[Array, Array]]:
     """Physics-mode step: ENU displacement, end velocity, air velocity of the step (wind
     + error + gust, constant over it), gust, inside, (D0, D1).
+
+    ``dt`` [s]: ``cfg.dt_s``, or a per-member array (the longer stratosphere step,
+    :attr:`habjax.state.Config.stratosphere_step_factor`): then the sub-steps of ``cfg.dt_s``
+    are scaled to it (the same count; the ascent has no transient to resolve).
 
     D0 and D1 are the balloon diameter at the start and end altitude of the step (for
     the burst event), from the midpoint air extrapolated hydrostatically.
@@ -358,7 +363,10 @@ def physics_motion(
         radius = 0.5 * jnp.where(ascending, diameter, chute.size_m())
         a_ext = a_ext + fmod.magnus_force(rho, radius, vr0, veh.spin_rad_s) / m_eff
 
-    vr1, disp_rel = _drag_relax(vr0, a_ext, c / m_eff, speed, dt, q)
+    hs: tuple[float | Array, ...] = substeps(cfg.dt_s)
+    if not isinstance(dt, float):
+        hs = tuple(h * (dt / cfg.dt_s) for h in hs)
+    vr1, disp_rel = _drag_relax(vr0, a_ext, c / m_eff, speed, hs, q)
     disp = dt * wind + disp_rel
     vel1 = vr1 + wind
     # Floating: carried by the (perturbed) wind at constant altitude.

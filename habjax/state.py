@@ -34,6 +34,7 @@ __all__ = [
     "DESCENT",
     "LANDED",
     "PHASES",
+    "STRATOSPHERE_ALT_M",
     "Config",
     "Params",
     "Env",
@@ -48,6 +49,7 @@ __all__ = [
 
 ASCENT, FLOAT, DESCENT, LANDED = 0, 1, 2, 3
 PHASES = {"ascent": ASCENT, "float": FLOAT, "descent": DESCENT}  # start phases by name
+STRATOSPHERE_ALT_M = 15000.0  # above it the physics ascent may take longer steps [m]
 
 
 class Config(eqx.Module):
@@ -64,6 +66,14 @@ class Config(eqx.Module):
             Gauss-Legendre nodes (two lookups a step). None (default): ``dt_s``
             throughout, as Tawhiri. Physics mode ignores it. Accuracy against ``dt_s``
             60 s and Tawhiri: ``benchmarks/PROFILE.md`` step 5.
+        stratosphere_step_factor: physics mode: the ascent above
+            :data:`STRATOSPHERE_ALT_M` (15 km) steps ``stratosphere_step_factor * dt_s``
+            [s], where the balloon climbs at its terminal speed through a wind that
+            changes slowly with height (the GFS levels are kilometres apart there); 1
+            (default here): ``dt_s`` throughout; :func:`habjax.prediction.build` uses 3
+            for the physics profile. The descent keeps ``dt_s`` (the fall after burst).
+            Accuracy: ``benchmarks/physics_dt.py``, ``benchmarks/PROFILE.md`` step 5,
+            physics.
         max_flight_time_s: the longest flight the compiled program can fly [s] (its scan
             length; :func:`habjax.prediction.build` rounds it up to a few buckets so that
             requests do not recompile). The flight's own bound is the runtime
@@ -88,6 +98,7 @@ class Config(eqx.Module):
 
     dt_s: float = 20.0
     ascent_dt_s: float | None = None
+    stratosphere_step_factor: float = 1.0
     max_flight_time_s: float = 8.0 * 3600.0
     save_every: int = 0
     turbulence: bool = False
@@ -114,6 +125,11 @@ class Config(eqx.Module):
             raise ValueError("config: dt_s and max_flight_time_s must be > 0, save_every >= 0")
         if self.ascent_dt_s is not None and not (0 < self.ascent_dt_s <= 600.0):
             raise ValueError(f"ascent_dt: must be 0-600 s, got {self.ascent_dt_s}")
+        f = self.stratosphere_step_factor
+        if not (1.0 <= f <= 10.0 and (f == 1.0 or f * self.dt_s <= 600.0)):
+            raise ValueError(
+                f"stratosphere step factor: must be 1-10 with factor x dt <= 600 s, got {f}"
+            )
 
     @property
     def n_steps(self) -> int:

@@ -150,7 +150,10 @@ def test_physics_convergence_on_real_gfs(gfs):
     la = Launch(38.0, -77.0, 0.0, T0)
     out, burst_t = {}, {}
     for dt in (30.0, 10.0, 1.0, 0.25):
-        b = build(la, PHYS, gfs, dt_s=dt)
+        # The references (1 s, 0.25 s) at one step throughout; dt 10 and 30 s as built
+        # by default: 3 dt steps in the climb above 15 km.
+        ref = {"stratosphere_step_factor": 1.0} if dt <= 1.0 else {}
+        b = build(la, PHYS, gfs, dt_s=dt, **ref)
         res = sim(b.params, b.env, b.cfg)
         assert bool(res.landed) and not bool(res.left_domain)
         assert np.all(np.isfinite(_landing(res)))
@@ -159,17 +162,19 @@ def test_physics_convergence_on_real_gfs(gfs):
     d_fine = _dist_m(out[1.0], out[0.25])
     d = {dt: _dist_m(out[dt], out[1.0]) for dt in (10.0, 30.0)}
     print(f"landing change dt 1 -> 0.25 s: {d_fine:.1f} m; from dt 1 s: {d}")
-    # Measured 0.1 m, 7 m (dt 10 s) and 44 m (dt 30 s, issue 12's goal: 100 m) with the
-    # geometric velocity sub-steps (motion.substeps: 2 and 3 of them; a single 30 s one
-    # overshoots the payload's fall after burst: 974 m); 2 m and 36 m with uniform
-    # 2.5 s sub-steps; before the relative velocity carried across steps and the drag
-    # crisis's Cd(Re) slope in the step's Jacobian, 391 m at dt 10 s with a burst 8.9 s
-    # early (the jet's shear and the crisis, README physics mode).
+    # Measured 0.1 m, 15 m (dt 10 s) and 48 m (dt 30 s, issue 12's goal: 100 m), bursts
+    # 0.5 s and 2.7 s from dt 1 s's, with the climb above 15 km in 3 dt steps (one step
+    # throughout: 7 m and 44 m, bursts 0.3 s); with the geometric velocity sub-steps
+    # (motion.substeps: 2 and 3 of them; a single 30 s one overshoots the payload's fall
+    # after burst: 974 m); 2 m and 36 m with uniform 2.5 s sub-steps; before the
+    # relative velocity carried across steps and the drag crisis's Cd(Re) slope in the
+    # step's Jacobian, 391 m at dt 10 s with a burst 8.9 s early (the jet's shear and
+    # the crisis, README physics mode).
     assert d_fine < 2.0
-    assert d[10.0] < 20.0
+    assert d[10.0] < 25.0
     assert d[30.0] < 70.0
     assert abs(burst_t[10.0] - burst_t[1.0]) < 1.5
-    assert abs(burst_t[30.0] - burst_t[1.0]) < 1.5
+    assert abs(burst_t[30.0] - burst_t[1.0]) < 4.0
 
 
 def _members(params, n, seed=0):

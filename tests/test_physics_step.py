@@ -11,7 +11,7 @@ import jax.extend
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from conftest import PHYS, T0
+from conftest import PHYS, T0, sim
 
 from habjax import balloon as bmod
 from habjax import motion
@@ -24,6 +24,7 @@ from habjax.atmosphere import (
 from habjax.integrate import initial_state, step
 from habjax.prediction import Launch, build
 from habjax.sphere import _low_re_cd_re, log10_re
+from habjax.state import ASCENT, DESCENT, STRATOSPHERE_ALT_M, Config
 from habjax.winds.analytic import ConstantWind
 
 
@@ -84,3 +85,31 @@ def test_substeps_geometric(dt):
         b == pytest.approx(motion.SUBSTEP_GROWTH * a) for a, b in zip(hs[:-1], hs[1:], strict=True)
     )
     assert len(hs) == {0.5: 1, 2.5: 1, 5.0: 2, 10.0: 2, 20.0: 3, 30.0: 3, 60.0: 4, 120.0: 5}[dt]
+
+
+def test_stratosphere_steps_longer_in_the_climb_only():
+    b = build(Launch(45.0, 5.0, 0.0, T0), PHYS, ConstantWind(5.0, 0.0), save_every=1)
+    assert b.cfg.dt_s == 30.0 and b.cfg.stratosphere_step_factor == 3.0
+    tr = sim(b.params, b.env, b.cfg).trajectory
+    t, alt, ph = (np.asarray(tr[k]) for k in ("t_s", "alt_m", "phase"))
+    dt = np.diff(t)
+    same = ph[:-1] == ph[1:]  # not an event step (burst, landing: cut inside)
+    up = same & (ph[:-1] == ASCENT)
+    high = up & (alt[:-1] > STRATOSPHERE_ALT_M)
+    np.testing.assert_allclose(dt[high], 90.0, rtol=1e-9)
+    np.testing.assert_allclose(dt[up & ~high], 30.0, rtol=1e-9)
+    np.testing.assert_allclose(dt[same & (ph[:-1] == DESCENT)], 30.0, rtol=1e-9)
+    assert high.sum() > 20 and (up & ~high).sum() > 50
+
+
+def test_stratosphere_step_factor_range():
+    with pytest.raises(ValueError, match="stratosphere step factor"):
+        Config(dt_s=30.0, stratosphere_step_factor=0.5)
+    with pytest.raises(ValueError, match="stratosphere step factor"):
+        Config(dt_s=300.0, stratosphere_step_factor=3.0)
+    assert (
+        build(
+            Launch(45.0, 5.0, 0.0, T0), PHYS, ConstantWind(0, 0), dt_s=300.0
+        ).cfg.stratosphere_step_factor
+        == 2.0
+    )
