@@ -72,8 +72,8 @@ def build(
 ) -> _Built:
     """Validate and convert a launch + flight into the engine's ``Params``, ``Config``
     and ``Env``. ``config`` passes further :class:`Config` fields (turbulence, coriolis,
-    ...; the physics profile's ``stratosphere_step_factor`` is 3 unless given, at most
-    600 s / dt). ``terrain`` (a :class:`habjax.terrain.Terrain` or a DEM path) is the
+    ...; the physics profile's ``stratosphere_step_factor`` is 3 unless given).
+    ``terrain`` (a :class:`habjax.terrain.Terrain` or a DEM path) is the
     ground the flight lands on (it replaces ``ground_fn``). Raises ValueError naming the
     field for anything out of range."""
     if "balloon_cd_model" in config:  # taken as the flight's
@@ -166,8 +166,7 @@ def build(
         intensity = float(intensity)
     intensity = check("turbulence_intensity", intensity)  # the table's range
     if flight.profile == "physics":
-        factor = max(1.0, min(PHYSICS_STRATOSPHERE_STEP_FACTOR, 600.0 / dt))
-        config.setdefault("stratosphere_step_factor", factor)
+        config.setdefault("stratosphere_step_factor", PHYSICS_STRATOSPHERE_STEP_FACTOR)
     cfg = Config(
         dt_s=dt,
         max_flight_time_s=capacity_s(float(max_flight_time_s)),

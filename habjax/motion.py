@@ -246,7 +246,7 @@ def substeps(dt: float) -> tuple[float, ...]:
 
 
 def _exp_euler(
-    vr: Array, f: Array, lam: Array, speed: Array, h: float, q: Array
+    vr: Array, f: Array, lam: Array, speed: Array, h: float | Array, q: Array
 ) -> tuple[Array, Array]:
     """Exponential Euler step of ``dv/dt = a - lam(v) v`` linearised at ``v``.
 

@@ -107,9 +107,3 @@ def test_stratosphere_step_factor_range():
         Config(dt_s=30.0, stratosphere_step_factor=0.5)
     with pytest.raises(ValueError, match="stratosphere step factor"):
         Config(dt_s=300.0, stratosphere_step_factor=3.0)
-    assert (
-        build(
-            Launch(45.0, 5.0, 0.0, T0), PHYS, ConstantWind(0, 0), dt_s=300.0
-        ).cfg.stratosphere_step_factor
-        == 2.0
-    )
