@@ -33,7 +33,7 @@ from habjax.io import (
     segment_flight,
     vertical_speed,
 )
-from habjax.io.telemetry import FT_TO_M, LB_TO_KG, MILE_TO_M
+from habjax.io.telemetry import FT_TO_M, LB_TO_KG, MILE_TO_M, eoss
 
 FLIGHTS = ["EOSS-322", "EOSS-323", "EOSS-324", "EOSS-325", "EOSS-339", "EOSS-340"]
 FILES = {
@@ -464,7 +464,7 @@ def test_read_telemetry_dispatches_eoss(eoss_dir):
 # --------------------------------------------------------------------------------------
 
 
-def test_bad_files_raise_telemetry_error_naming_the_file(tmp_path):
+def test_bad_files_raise_telemetry_error_naming_the_file(tmp_path, monkeypatch):
     good_times = [f"12:{m:02d}:{s:02d}" for m in range(10, 12) for s in range(60)]
     base = _eoss_text(good_times, [5200.0] * len(good_times))
 
@@ -472,6 +472,15 @@ def test_bad_files_raise_telemetry_error_naming_the_file(tmp_path):
     no_alt.write_text(base.replace("GPS altitude", "Altitude GPS"), "utf-8")
     with pytest.raises(TelemetryError, match=r"no_alt\.csv.*missing EOSS columns.*gps altitude"):
         read_eoss_csv(no_alt, date="2024-01-01")
+
+    # A one-line JSON log (20 000 "columns") is refused from its header row, before the
+    # table is parsed (pandas took a minute to de-duplicate those column names).
+    json_log = tmp_path / "log.json"
+    json_log.write_text(json.dumps([{"datetime": "x", "lat": 1.0, "alt": 2.0}] * 10_000))
+    monkeypatch.setattr(eoss, "_read_csv_strings", lambda p: pytest.fail("parsed the table"))
+    with pytest.raises(TelemetryError, match=r"log\.json.*missing EOSS columns.*'time'"):
+        read_eoss_csv(json_log, date="2024-01-01")
+    monkeypatch.undo()
 
     no_fix = tmp_path / "no_fix.csv"
     no_fix.write_text(base.replace(",3,9,3,", ",0,0,1,"), "utf-8")

@@ -186,6 +186,31 @@ def _as_date(date: str | _dt.date | _dt.datetime, src: str) -> _dt.date:
         raise _fail(src, f"date must be YYYY-MM-DD, got {date!r}") from exc
 
 
+def _header_row(path: Path) -> list[str] | None:
+    """The first non-blank CSV row of ``path`` (None when unreadable: the full read
+    reports why). A file that is no CSV (a one-line JSON log has 10^5 "columns", which
+    pandas takes a minute to de-duplicate) is told from its header alone."""
+    try:
+        with path.open(encoding="utf-8-sig", newline="") as fh:
+            return next((row for row in csv.reader(fh) if row), [])
+    except (OSError, UnicodeDecodeError, csv.Error):
+        return None
+
+
+def _eoss_columns(names: list[str], src: str) -> dict[str, str]:
+    """EOSS column key -> header name among ``names``; TelemetryError naming the missing
+    required columns."""
+    cols: dict[str, str] = {}
+    for c in names:
+        key = _norm_header(c)
+        if key in _EOSS_COLUMNS and _EOSS_COLUMNS[key] not in cols:
+            cols[_EOSS_COLUMNS[key]] = c
+    missing = [m for m in _EOSS_REQUIRED if _EOSS_COLUMNS[m] not in cols]
+    if missing:
+        raise _fail(src, f"missing EOSS columns {missing} (found {excerpt(list(names), 80)})")
+    return cols
+
+
 def read_eoss_csv(
     path: str | Path,
     date: str | _dt.date | _dt.datetime | None = None,
@@ -226,18 +251,11 @@ def read_eoss_csv(
     """
     path = Path(path)
     src = str(path)
+    head = _header_row(path)
+    if head is not None:  # not an EOSS log: refused before pandas reads it
+        _eoss_columns(head, src)
     df = _read_csv_strings(path)
-    cols: dict[str, str] = {}
-    for c in df.columns:
-        key = _norm_header(c)
-        if key in _EOSS_COLUMNS and _EOSS_COLUMNS[key] not in cols:
-            cols[_EOSS_COLUMNS[key]] = c
-    missing = [m for m in _EOSS_REQUIRED if _EOSS_COLUMNS[m] not in cols]
-    if missing:
-        raise _fail(
-            src,
-            f"missing EOSS columns {missing} (found {excerpt(list(df.columns), 80)})",
-        )
+    cols = _eoss_columns(list(df.columns), src)
 
     flight_m = _FLIGHT_RE.search(path.name)
     flight = flight_m.group(1).upper() if flight_m else None
