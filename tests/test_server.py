@@ -435,7 +435,7 @@ def test_idle_and_half_sent_connections_are_closed(server):
     for s in socks:
         assert s.recv(1024) == b""  # closed by the server
         s.close()
-    assert time.monotonic() - t0 < IDLE_S + 3.0
+    assert time.monotonic() - t0 < IDLE_S + 8.0  # closed, not held (slack for a loaded CI)
 
 
 def test_ensemble_extension(server):

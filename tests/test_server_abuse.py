@@ -26,7 +26,9 @@ from habjax.server import ServerThread, create_app
 
 GFS_DIR = SHARED_DATA / "winds" / "gfs-2026050118z"
 T0 = datetime(2026, 5, 1, 18, tzinfo=UTC).timestamp()  # the GFS data: 18Z + 24 h
-IDLE_S = 1.5
+# The idle timeout [s]: long enough that a request answered among 200 idle connections
+# is told from one queued behind them on a loaded 2-core CI machine (1.5 s was not).
+IDLE_S = 5.0
 VALID_BUDGET_S = 30  # one request on the warm server
 INVALID_BUDGET_S = 5  # a refusal comes before any work
 BASE = {
