@@ -185,7 +185,9 @@ def test_joint_fit_of_four_formats_writes_a_vehicle(
     """``habjax fit --facts flights.toml --vehicle v.json`` over SondeHub JSON, auto_rx
     CSV, generic CSV and EOSS logs of four real flights: every flight is fitted (its
     fill within the prior box, a parachute CdA near its effective value), the vehicle
-    holds the four flights with their formats, and it reads back identically."""
+    holds the four flights with their formats, and it reads back identically (without
+    the Laplace step: the covariance's way into a vehicle is checked by
+    ``notebooks/learned_vehicle.ipynb``, which fits with it)."""
     lines = []
     for name, (path, orig) in converted.items():
         lines.append(
@@ -203,7 +205,10 @@ def test_joint_fit_of_four_formats_writes_a_vehicle(
     facts.write_text("\n".join(lines))
     out = tmp_path / "v.json"
     res_json = tmp_path / "fit.json"
+    # No Laplace step (its Jacobian was 40 % of this test's compiles): the fit's
+    # covariance carried into a vehicle is checked in notebooks/learned_vehicle.ipynb.
     argv = ["--facts", str(facts), "--dt", "10", "--segment", "1200", "--max-iter", "25"]
+    argv += ["--no-uncertainty"]
     argv += ["--vehicle", str(out), "--json", str(res_json), "--name", "eoss-1500"]
     assert fit_cli.main(argv) == 0
     assert "wrote" in capsys.readouterr().out
@@ -226,7 +231,8 @@ def test_joint_fit_of_four_formats_writes_a_vehicle(
     # The parachute population is of the flights' CdA [m^2], not per kg of payload.
     cdas = [row["cda0_m2"] for row in res["per_flight"]]
     assert not veh.cda_per_payload_kg and min(cdas) <= veh.cda.center <= max(cdas)
-    assert math.isfinite(veh.drag_covariance[0, 0]) and veh.drag_covariance[0, 0] > 0
+    # Without the Laplace step the vehicle carries no made-up drag spread.
+    assert veh.drag_covariance.shape == (4, 4) and not np.any(veh.drag_covariance)
 
 
 def _result(cda0_m2: list[float], payload_kg: list[float], rel_sigma: list[float]):
