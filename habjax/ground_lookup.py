@@ -1,10 +1,10 @@
 """The ground only matters near the ground: look it up only for members that can land.
 
 A ground function (a :class:`habjax.terrain.Terrain` DEM chain) costs one bilinear
-gather per grid of the chain, member and step. A member can only land in a step that it
-ends in descent at or below the highest ground around it, so under ``vmap`` the step's
-lookup (:func:`ground_when_near`) runs in three tiers, each a ``lax.cond`` on one
-chunk-level value:
+lookup (four corner gathers) per grid of the chain, member and step. A member can only
+land in a step that it ends in descent at or below the highest ground around it, so
+under ``vmap`` the step's lookup (:func:`ground_when_near`) runs in three tiers, each a
+``lax.cond`` on one chunk-level value:
 
 1. Far above: no member in descent ends its step at or below the chain's highest height
    anywhere (:attr:`GroundBound.top_m`): nothing else runs.
@@ -15,13 +15,34 @@ chunk-level value:
 
 A member above the bound gets the bound as its ground, which is below it whenever it is
 in descent: the landing test (``alt1 <= ground1``) is false either way, so landings are
-bit-identical to a lookup at every step. Measured today (interleaved probe, 10^4
-members, CPU time, load 17): the per-step ``lax.cond`` itself, with a 2x2 grid behind
-it, costs about 10 % of a constant-rate step (a plain ground function without the cond:
-under 1 %), the DEM lookups the rest of the terrain's cost; a gather of only the members
-that need the lookup (``jnp.nonzero``) ran 0.7x the whole chunk's lookup in isolation,
-too little of the step to keep. Inside one member's program
-(no ``vmap``) the conds are the member's own.
+bit-identical to a lookup at every step.
+
+Measured 2026-12-16 (20:18-20:27 UTC, load 5-7; ``bench_terrain.py``'s flight, 10^4
+members in one chunk, dt 60 s; CPU-time mins of 7 interleaved rounds against the
+flat ground, throwaway probes that patch one part out):
+
+* All of it: 1.25-1.32x CPU (``bench_terrain.py``'s wall-time mins: 1.115x).
+* The landing search (:func:`habjax.integrate.settle_landing`, 8 Illinois steps, each
+  a DEM-chain lookup of the whole chunk): 0.17-0.20 of the step, the largest part
+  (without it 1.09-1.12x); 6 steps instead of 8 move landings by up to 12 m (p99 1 m).
+* The tiers' conds, with a 2x2 constant ground behind them (lookups only at the
+  landing): 1.11x CPU (1.04x wall); in ascent alone, where only the far tier's cond
+  runs, 1.07x CPU. Running the blocks in which no member is in descent without the
+  conds (a chunk-level cond per block, the block redone on the terrain if a member
+  fell below the bound in it) was bitwise and gave nothing measurable (1.25x against
+  1.23x; 2 of the chunk's 6 blocks): left out.
+* The near tier's lookups of the whole chunk (the steps in which any member is near
+  its ground), and the compaction tail of :func:`habjax.integrate.simulate_batch`
+  (its blocks run these tiered steps too, on N/8 members): the rest. A lookup at
+  every step instead of the tiers: 2.2x.
+* :class:`GroundBound`: one pass over the grids' nodes per chunk (150 k here, against
+  7x10^5 member-steps); not measured apart.
+
+A DEM-chain lookup is four corner gathers per grid (``habjax.terrain.grid``): 10-16 ns
+per point at 10^4 points, against 30-48 ns for the former 2x2-block gather. A gather of
+only the members that need the lookup (``jnp.nonzero``) ran 0.7x the whole chunk's
+lookup in isolation, too little to keep. Inside one member's program (no ``vmap``) the
+conds are the member's own.
 """
 
 from __future__ import annotations
