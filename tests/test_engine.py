@@ -130,6 +130,36 @@ def test_constant_rate_constant_wind_closed_form():
     assert p.burst["altitude"] == pytest.approx(30000.0, abs=1e-6)
 
 
+def test_burst_on_the_last_step_is_recorded():
+    """A burst on the step that reaches the flight-time bound, the last of a block of 16:
+    no later step runs, so the event is recorded from the final state
+    (integrate.record_events in the result)."""
+    fl = Flight(ascent_rate_m_s=5.0, burst_altitude_m=4800.0, descent_rate_m_s=6.0)
+    p = habjax.predict(
+        Launch(40.0, 10.0, 0.0, T0),
+        fl,
+        ConstantWind(12.0, 0.0),
+        dt_s=60.0,
+        max_flight_time_s=960.0,
+        save_every=0,
+    )
+    assert p.flags["burst"] and not p.flags["landed"]
+    assert p.burst["time_s"] == pytest.approx(960.0, abs=1e-9)
+    assert p.burst["altitude"] == pytest.approx(4800.0, abs=1e-9)
+    r = p.result  # a member still flying reports its last point as the "land" fields
+    last = {
+        "time_s": r["land_t_s"],
+        "latitude": r["land_lat_deg"],
+        "longitude": r["land_lon_deg"],
+        "altitude": r["land_alt_m"],
+    }
+    for k, v in last.items():
+        assert p.burst[k] == pytest.approx(float(v), abs=1e-9), k
+    east_m = 12.0 * 960.0
+    dlon = math.degrees(east_m / (radii_m(40.0)[1] * math.cos(math.radians(40.0))))
+    assert p.burst["longitude"] - 10.0 == pytest.approx(dlon, rel=1e-3)
+
+
 def test_float_profile_stops_at_stop_time():
     la = Launch(40.0, 10.0, 0.0, T0)
     fl = Flight(
