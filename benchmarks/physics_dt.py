@@ -1,5 +1,9 @@
 """Physics-mode step size: the ensemble's mean landing at dt 10/20/30 s against dt 1 s.
 
+The rows at dt 10/20/30 s run as built by default (the climb above 15 km in 3 dt steps,
+``Config.stratosphere_step_factor``); the dt 1 s reference and a dt 30 s row run at one
+step throughout (factor 1).
+
 10^3 members of the benchmark's k1500 flight with turbulence and wind error on the real
 GFS 0.5 deg winds (``../shared/data/winds/gfs-2026050118z``), float32 as the CLI runs
 it. Each member draws the same vehicle and
@@ -33,7 +37,9 @@ OUT = ROOT / "benchmarks" / "results" / "physics_dt.json"
 EARTH_R_M = 6371008.8  # mean Earth radius [m], for metre offsets of nearby points
 
 
-def _landings(wind, dt: float, n: int) -> tuple[np.ndarray, np.ndarray, float, float]:
+def _landings(
+    wind, dt: float, factor: float | None, n: int
+) -> tuple[np.ndarray, np.ndarray, float, float]:
     from habjax import ensemble
     from habjax.prediction import Flight, Launch, build
 
@@ -44,6 +50,7 @@ def _landings(wind, dt: float, n: int) -> tuple[np.ndarray, np.ndarray, float, f
         dt_s=dt,
         wind_error=True,
         turbulence=True,
+        **({} if factor is None else {"stratosphere_step_factor": factor}),
     )
     t0 = time.perf_counter()
     run = ensemble.run_ensemble(b.params, b.env, b.cfg, n, key=0)
@@ -67,13 +74,14 @@ def main() -> int:
     lat0 = math.radians(LAUNCH["latitude_deg"])
     to_m = np.array([EARTH_R_M * math.pi / 180.0, EARTH_R_M * math.pi / 180.0 * math.cos(lat0)])
     rows, ref = [], None
-    for dt in (1.0, 10.0, 20.0, 30.0):
-        ll_all, landed, first, warm = _landings(wind, dt, n)
+    for dt, factor in ((1.0, 1.0), (10.0, None), (20.0, None), (30.0, None), (30.0, 1.0)):
+        ll_all, landed, first, warm = _landings(wind, dt, factor, n)
         xy_all = ll_all * to_m  # north, east [m] (a flat map around the launch latitude)
         xy, ll = xy_all[landed], ll_all[landed]
         mean = xy.mean(0)
         row = {
             "dt_s": dt,
+            "stratosphere_step_factor": 3.0 if factor is None else factor,
             "members_landed": len(xy),
             "mean_lat_deg": float(ll[:, 0].mean()),
             "mean_lon_deg": float(ll[:, 1].mean()),
@@ -92,7 +100,12 @@ def main() -> int:
             row["paired_se_m"] = round(float(np.hypot(*se)), 1)
         rows.append(row)
         print(json.dumps(row), flush=True)
-    out = {"members": n, "load_average": round(os.getloadavg()[0], 2), "rows": rows}
+    out = {
+        "members": n,
+        "utc": time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime()),
+        "load_average": round(os.getloadavg()[0], 2),
+        "rows": rows,
+    }
     OUT.write_text(json.dumps(out, indent=1) + "\n")
     return 0
 
