@@ -154,7 +154,11 @@ def base_params(fl: FlightData, cfg_dt_s: float) -> tuple[Params, Config, Env]:
         parachute_cda_slope=0.0,
         balloon_cd_model="constant",
     )
-    b = build(fl.launch, flight, ConstantWind(0.0, 0.0), dt_s=cfg_dt_s)
+    # Every step dt: a segment's n-th step is compared with the fix n dt after its start
+    # (build's physics default climbs above 15 km in 3 dt steps).
+    b = build(
+        fl.launch, flight, ConstantWind(0.0, 0.0), dt_s=cfg_dt_s, stratosphere_step_factor=1.0
+    )
     dtype = b.params.ground_alt_m.dtype
     p = eqx.tree_at(
         lambda q: (q.vehicle.balloon.burst_diameter_m, q.ground_alt_m),
