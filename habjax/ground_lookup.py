@@ -23,8 +23,11 @@ flat ground, throwaway probes that patch one part out):
 
 * All of it: 1.25-1.32x CPU (``bench_terrain.py``'s wall-time mins: 1.115x).
 * The landing search (:func:`habjax.integrate.settle_landing`, 8 Illinois steps, each
-  a DEM-chain lookup of the whole chunk): 0.17-0.20 of the step, the largest part
-  (without it 1.09-1.12x); 6 steps instead of 8 move landings by up to 12 m (p99 1 m).
+  a DEM-chain lookup of the whole chunk): those loaded probes read 0.17-0.20 of the
+  flat chunk; re-measured on the idle machine (21:30 UTC, load 0.5-1.2, 9 interleaved
+  rounds, wall/CPU mins) it is 0.05 / 0.04 (terrain 1.255x / 1.287x the flat chunk,
+  with no landing search 1.204x / 1.238x, with 0 Illinois steps 1.194x / 1.240x): the
+  bulk is inside the loop. 6 steps instead of 8 move landings by up to 12 m (p99 1 m).
 * The tiers' conds, with a 2x2 constant ground behind them (lookups only at the
   landing): 1.11x CPU (1.04x wall); in ascent alone, where only the far tier's cond
   runs, 1.07x CPU. Running the blocks in which no member is in descent without the
