@@ -349,7 +349,10 @@ def config_from_args(args: argparse.Namespace) -> dict[str, Any]:
     if getattr(args, "turbulence", False):
         cfg["turbulence"] = True
         cfg["turbulence_intensity"] = args.turbulence_intensity
-    elif getattr(args, "turbulence_intensity", None) != INPUTS["turbulence_intensity"].default:
+    elif (
+        getattr(args, "turbulence_intensity", INPUTS["turbulence_intensity"].default)
+        != INPUTS["turbulence_intensity"].default
+    ):  # a command without the flag warns of nothing
         import warnings
 
         warnings.warn(
