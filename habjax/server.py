@@ -432,6 +432,9 @@ def app_from_env() -> FastAPI:
     """The app of ``habjax serve --workers N`` (uvicorn's factory, one per worker
     process), built from the JSON settings in ``$HABJAX_SERVE_SETTINGS``."""
     s = json.loads(os.environ[SETTINGS_ENV])
+    from habjax.server_xla import limit_xla_threads
+
+    limit_xla_threads(s.get("xla_threads"))  # before anything creates a jax array
     if s.get("float64"):
         import jax
 

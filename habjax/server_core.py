@@ -37,6 +37,7 @@ from habjax.server_tawhiri import (
     stages,
     warnings,
 )
+from habjax.server_xla import xla_pool_threads
 from habjax.winds.base import WindField
 
 __all__ = ["ServerLimits", "Batcher", "ServerState", "Served", "busy", "metadata"]
@@ -457,6 +458,7 @@ class ServerState:
                 "batch_sizes": list(self.engine.batch_sizes),
                 "compiles": served.engine.compiles,
                 "pid": os.getpid(),  # which worker process answered (--workers N)
+                "xla_threads": xla_pool_threads(),  # habjax serve --xla-threads
                 "winds_swaps": self.swaps,
                 "refresh_s": self.refresh_s if self.provider is not None else None,
                 "compile_s": self.compile_s,

@@ -463,11 +463,14 @@ def test_serve_command_wiring(monkeypatch, capsys):
     (settings, kw) = calls[0]
     assert kw["port"] == 8123 and kw["host"] == "127.0.0.1" and kw["workers"] == 1
     assert settings["limits"]["max_pending"] == 7 and settings["limits"]["idle_timeout_s"] == 3
+    assert settings["xla_threads"] == 1  # one XLA thread per kernel (habjax.server_xla)
     srv = kw["app"].state.server
     assert srv.config == {"earth_model": "sphere", "density_model": "tawhiri"}
     assert srv.winds.describe().startswith("sounding wyoming_OUN_2023-05-22_12Z")
     assert cli.main(["serve", "--port", "70000"]) == 2 and "--port" in capsys.readouterr().err
     assert cli.main(["serve", "--workers", "0"]) == 2 and "--workers" in capsys.readouterr().err
+    bad = cli.main(["serve", "--xla-threads", "-1"])
+    assert bad == 2 and "--xla-threads" in capsys.readouterr().err
 
 
 def test_terrain_is_the_ground(winds):

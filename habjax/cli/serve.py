@@ -16,6 +16,7 @@ _LIMITS = (
     ("--port", "port", 0, 65535),
     ("--max-members", "max_members", 1, INPUTS["members"].hi),
     ("--workers", "workers", 1, 64),
+    ("--xla-threads", "xla_threads", 0, 1024),
     ("--max-pending", "max_pending", 1, 10**6),
     ("--request-timeout", "request_timeout", 0.01, 3600.0),
     ("--idle-timeout", "idle_timeout", 0.1, 3600.0),
@@ -57,6 +58,15 @@ def add_parser(sub: Any) -> None:
         "--idle-timeout", type=float, default=10.0, help="close idle connections after [s]"
     )
     v.add_argument("--batch-window-ms", type=float, default=2.0, help="batching window [ms]")
+    v.add_argument(
+        "--xla-threads",
+        type=int,
+        default=1,
+        metavar="N",
+        help="XLA:CPU threads per compiled kernel in the server process (default 1: the "
+        "server's batches are small, splitting a kernel over cores costs more than it "
+        "saves; 0: jax's default, one per core)",
+    )
     v.add_argument("--docs", action="store_true", help="serve /docs and /openapi.json")
     v.add_argument(
         "--terrain",
@@ -88,11 +98,14 @@ def add_parser(sub: Any) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from habjax import server
+    from habjax.server_xla import limit_xla_threads
 
     for flag, dest, lo, hi in _LIMITS:
         value = getattr(args, dest)
         if not (math.isfinite(value) and lo <= value <= hi):
             raise a.UsageError(f"habjax serve: error: {flag}: {value} is outside {lo} to {hi}")
+    if args.workers == 1:  # before the winds load: the backend is created here
+        limit_xla_threads(args.xla_threads)
     limits = {
         "max_members": args.max_members,
         "max_pending": args.max_pending,
@@ -115,6 +128,7 @@ def run(args: argparse.Namespace) -> int:
         "terrain": args.terrain,
         "terrain_fallback": args.terrain_fallback,
         "vehicles": {"pairs": list(args.vehicle), "dir": args.vehicle_dir},
+        "xla_threads": args.xla_threads,
     }
     refresh_s = args.refresh_minutes * 60.0 or None
     app = None
