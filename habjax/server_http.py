@@ -3,6 +3,8 @@
 uvicorn alone holds a connection that never sends a complete request head, or whose
 body stops arriving, forever; :class:`IdleClosingProtocol` closes it after the idle
 timeout, and :func:`uvicorn_kwargs` gives the settings :mod:`habjax.server` runs under.
+It also writes each response in one piece (:class:`CoalescingTransport`): uvicorn
+writes the status line and headers, then the body, as two socket writes.
 """
 
 from __future__ import annotations
@@ -10,7 +12,47 @@ from __future__ import annotations
 import math
 from typing import Any
 
-__all__ = ["uvicorn_kwargs"]
+__all__ = ["uvicorn_kwargs", "CoalescingTransport"]
+
+
+class CoalescingTransport:
+    """An asyncio transport whose writes made in one event-loop step leave as one
+    socket write, at the end of the step (or before a ``close``): a response's head and
+    body, which uvicorn writes separately, become one segment and one wake-up of the
+    client instead of two. On loopback under load the head's write cost the server's
+    event loop 38 % of its time (py-spy, the engine-less server of
+    ``benchmarks/server_ceiling.py``): each write wakes the client, which then takes
+    the core while the loop's thread, holding the GIL, waits. Everything else is the
+    wrapped transport's."""
+
+    __slots__ = ("_transport", "_loop", "_pending")
+
+    def __init__(self, transport: Any, loop: Any):
+        self._transport = transport
+        self._loop = loop
+        self._pending: list[bytes] = []
+
+    def write(self, data: bytes) -> None:
+        if not self._pending:
+            self._loop.call_soon(self._flush)
+        self._pending.append(data)
+
+    def writelines(self, lines: Any) -> None:
+        for data in lines:
+            self.write(data)
+
+    def _flush(self) -> None:
+        pending, self._pending = self._pending, []
+        if pending and not self._transport.is_closing():
+            self._transport.write(pending[0] if len(pending) == 1 else b"".join(pending))
+
+    def close(self) -> None:
+        self._flush()
+        self._transport.close()
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._transport, name)
+
 
 _HttpTools: Any
 try:
@@ -48,6 +90,8 @@ if _HttpTools is not None:
 
         def connection_made(self, transport: Any) -> None:  # type: ignore[override]
             super().connection_made(transport)
+            # The flow control keeps the socket's own transport (pause/resume reading).
+            self.transport = CoalescingTransport(transport, self.loop)  # type: ignore[assignment]
             self._arm()
 
         def on_headers_complete(self) -> None:
