@@ -141,10 +141,10 @@ def _children_cpu_s() -> float:
     return ru.ru_utime + ru.ru_stime
 
 
-def _run(cmd: list[str], env: dict[str, str]) -> Run:
+def _run(cmd: list[str], env: dict[str, str], cwd: Path = REPO) -> Run:
     cpu0 = _children_cpu_s()
     t0 = time.perf_counter()
-    proc = subprocess.run(cmd, env=env, cwd=REPO, capture_output=True, text=True, timeout=900)
+    proc = subprocess.run(cmd, env=env, cwd=cwd, capture_output=True, text=True, timeout=900)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise RuntimeError(

@@ -16,6 +16,11 @@ Run from the repository root: ``python benchmarks/vs_tawhiri_process.py [--round
   vehicle of ``bench_startup.PHYSICS`` (CLI defaults otherwise), against ASTRA's
   0.52 s per Monte Carlo trajectory (issue 12's figure).
 
+``--ref-root DIR`` (another checkout, e.g. ``git worktree add --detach /tmp/base
+COMMIT``) also runs every habjax command from that tree in each round, right after this
+tree's, with its own warm cache directory: the A/B of a change, as the ratio of the
+two trees' minima (``summary.ref``).
+
 Goals (issue 12): the 10^5-member process in at most 1/20 of 10^5 Tawhiri solves, the
 10^4 physics process in at most 5 s (>= 1000x ASTRA). Prints the ratios (min of the
 rounds; the load average with each) and writes ``benchmarks/results/vs_tawhiri_process.json``.
@@ -57,6 +62,12 @@ def main() -> int:
     ap.add_argument("--physics-members", type=int, default=10_000)
     ap.add_argument("--no-physics", action="store_true", help="skip the physics process")
     ap.add_argument("--tawhiri-repeats", type=int, default=5)
+    ap.add_argument(
+        "--ref-root",
+        type=Path,
+        default=None,
+        help="another checkout whose habjax runs beside this one's in every round (A/B)",
+    )
     args = ap.parse_args()
     if not GFS.exists():
         print(f"vs_tawhiri_process: {GFS} not found", file=sys.stderr)
@@ -68,22 +79,29 @@ def main() -> int:
     load0 = os.getloadavg()
     cache = _fresh()
     rounds: list[dict[str, Any]] = []
+    trees = {"": REPO} | ({"ref_": args.ref_root.resolve()} if args.ref_root else {})
     try:
         bench_startup._PYCACHE = cache / "pycache"  # bytecode cached, as an installed package
-        env = _env(cache)
-        for extra in commands.values():  # prime: wind grid, kept programs, bytecode
-            _run([sys.executable, "-m", "habjax.cli", "predict", *extra], env)
+        envs = {t: _env(cache / f"{t}cache") | {"PYTHONPATH": str(r)} for t, r in trees.items()}
+        for t, root in trees.items():
+            os.makedirs(cache / f"{t}cache", mode=0o700)
+            for extra in commands.values():  # prime: wind grid, kept programs, bytecode
+                _run([sys.executable, "-m", "habjax.cli", "predict", *extra], envs[t], root)
         for i in range(args.rounds):
             row: dict[str, Any] = {"tawhiri_solve_s": _tawhiri_solve_s(dat, args.tawhiri_repeats)}
             for name, extra in commands.items():
-                r = _run([sys.executable, "-m", "habjax.cli", "predict", *extra], env)
-                row[name] = {"wall_s": r.wall, "cpu_s": r.cpu}
+                for t, root in trees.items():  # this tree, then the reference, alternately
+                    cmd = [sys.executable, "-m", "habjax.cli", "predict", *extra]
+                    r = _run(cmd, envs[t], root)
+                    row[t + name] = {"wall_s": r.wall, "cpu_s": r.cpu}
             row["loadavg"] = os.getloadavg()[0]
             rounds.append(row)
             print(
                 f"round {i + 1}: Tawhiri {row['tawhiri_solve_s'] * 1e3:.3f} ms/solve, "
                 + ", ".join(
-                    f"{n} {row[n]['wall_s']:.2f} s (CPU {row[n]['cpu_s']:.2f})" for n in commands
+                    f"{t}{n} {row[t + n]['wall_s']:.2f} s (CPU {row[t + n]['cpu_s']:.2f})"
+                    for n in commands
+                    for t in trees
                 )
                 + f", load {row['loadavg']:.1f}",
                 flush=True,
@@ -103,6 +121,17 @@ def main() -> int:
             "cpu_min_s": min(cpus),
             "cpu_median_s": statistics.median(cpus),
         }
+    if args.ref_root:
+        summary["ref"] = {"root": str(args.ref_root)}
+        for name in commands:
+            walls = [r["ref_" + name]["wall_s"] for r in rounds]
+            ratio = summary[name]["min_s"] / min(walls)
+            summary["ref"][name] = {"min_s": min(walls), "median_s": statistics.median(walls)}
+            summary["ref"][name]["this_over_ref"] = ratio
+            print(
+                f"{name}: this tree {summary[name]['min_s']:.2f} s, {args.ref_root} "
+                f"{min(walls):.2f} s (min of {len(walls)}): ratio {ratio:.3f}"
+            )
     m = summary["members"]
     # Tawhiri's 10^5 solves against habjax's 10^5-member process, scaled to 10^5 members
     m["speedup_vs_tawhiri"] = tw_total * (args.members / TAWHIRI_SOLVES) / m["min_s"]

@@ -13,7 +13,10 @@ executable (``jax.experimental.serialize_executable``) under
 * the versions of jax, jaxlib, equinox, numpy and habjax, the backend and its device,
   and the jax flags that change a program (x64, the PRNG implementation);
 * the static part of the arguments (pickled: ``Config``, the wind field's kind, the
-  laws' classes...) and the shape, dtype and weak type of every array argument.
+  laws' classes...) and the shape, dtype and weak type of every array argument;
+* where the arguments are committed to devices (:func:`_placement`: the ids of their
+  devices; none for arrays on the default device, uncommitted), so an ensemble's
+  program for its second CPU device (:mod:`habjax.ensemble`) is kept beside the first's.
 
 A later process with the same key loads the executable and calls it: the same binary on
 the same inputs, so the same bits (``tests/test_startup.py`` checks a loaded program
@@ -122,6 +125,13 @@ def _environment() -> tuple[Any, ...]:
     )
 
 
+def _placement(leaves: list[Any]) -> tuple[int, ...] | None:
+    """The sorted ids of the devices the committed array ``leaves`` are on (None: none
+    committed, the program runs on the default device)."""
+    ids = {d.id for x in leaves if getattr(x, "committed", False) for d in x.devices()}
+    return tuple(sorted(ids)) if ids else None
+
+
 def _aval(x: Any) -> tuple[tuple[int, ...], str, bool]:
     return (tuple(x.shape), str(x.dtype), bool(getattr(x, "weak_type", False)))
 
@@ -163,6 +173,7 @@ class AotFunction:
                 static_def,
                 tuple((type(s), s) for s in static_leaves),
                 tuple(_aval(x) for x in leaves),
+                _placement(leaves),
             )
             hash(local)
         except TypeError:  # an unhashable static part: filter_jit says why
@@ -210,7 +221,7 @@ class AotFunction:
         key = self._disk_key(leaves, dyn_def, static) if directory is not None else None
         path = directory / f"{key}.bin" if directory is not None and key else None
         if path is not None:
-            loaded = _load(path, len(leaves))
+            loaded = _load(path, len(leaves), _placement(leaves))
             if loaded is not None:
                 self.stats["loaded"] += 1
                 return loaded, path
@@ -226,7 +237,10 @@ class AotFunction:
         import jax
 
         avals = jax.tree_util.tree_unflatten(dyn_def, [_Aval(_aval(x)) for x in leaves])
-        head = (self._name, code_digest(), _environment())
+        head: tuple[Any, ...] = (self._name, code_digest(), _environment())
+        placement = _placement(leaves)
+        if placement is not None:  # (none: the key of every earlier one-device program)
+            head = (*head, placement)
         buf = io.BytesIO()
         try:
             _KeyPickler(buf, protocol=5).dump((head, eqx.combine(avals, static)))
@@ -272,19 +286,24 @@ class AotFunction:
         return entry, blob
 
 
-def _load(path: Path, n_in: int) -> tuple[Any, Any, Any] | None:
-    """A stored entry loaded onto the default backend, or None (absent, unreadable)."""
+def _load(
+    path: Path, n_in: int, placement: tuple[int, ...] | None = None
+) -> tuple[Any, Any, Any] | None:
+    """A stored entry loaded onto the default backend, for the devices of
+    ``placement`` (None: the default device), or None (absent, unreadable)."""
     import jax
     from jax.experimental.serialize_executable import deserialize_and_load
 
     try:
+        by_id = {d.id: d for d in jax.devices()}
+        devices = [by_id[i] for i in placement] if placement else [jax.devices()[0]]
         exe, skeleton, out_static = pickle.loads(path.read_bytes())
         out_def = jax.tree_util.tree_structure(skeleton)
         in_tree = jax.tree_util.tree_structure((tuple([0] * n_in), {}))
         out_tree = jax.tree_util.tree_structure(
             tuple([0] * len(jax.tree_util.tree_leaves(skeleton)))
         )
-        compiled = deserialize_and_load(exe, in_tree, out_tree)
+        compiled = deserialize_and_load(exe, in_tree, out_tree, execution_devices=devices)
     except Exception:  # absent, truncated, from another build: compile afresh
         return None
     with contextlib.suppress(OSError):

@@ -3,14 +3,22 @@
 Every member ``i`` draws its perturbations from ``fold_in(key, i)`` inside the compiled
 chunk, so the same seed gives the same ensemble whatever the chunk size and however
 many devices share the work (randomness is explicit: one key per member). A chunk is one jitted,
-vmapped call; chunks run one after another so memory does not grow with N, and a
-progress callback sees each finished chunk.
+vmapped call; memory does not grow with N (each device holds one chunk at a time), and
+a progress callback sees each finished chunk.
 
-Multi-device: pass ``devices`` (default: all local devices); each chunk's member axis is
-sharded over a one-dimensional ``jax.sharding.Mesh`` and XLA partitions the vmapped
-flight (members are independent, so nothing is communicated but the loop's "anyone
-still flying" test). On CPU, ``XLA_FLAGS=--xla_force_host_platform_device_count=2``
-shows two devices.
+Several devices (``devices``, default: all local devices), ``split="chunks"`` (the
+default): each chunk runs whole on one device, one host thread per device taking the
+next chunk when its last one is done, so the devices run at once and none waits for
+another's slowest member; each device's program is a kept one (:mod:`habjax.aot`) and
+its inputs are put on it without a copy on the CPU (:func:`_on_device`: the memory-
+mapped wind grid is shared). Every member's numbers are those of one device alone:
+bitwise the same ensemble. On CPU, ``jax_num_cpu_devices`` (or
+``XLA_FLAGS=--xla_force_host_platform_device_count=N``) gives N devices, and ``habjax
+predict --members`` asks for one per usable core (:func:`habjax.startup.use_cpu_cores`):
+XLA:CPU runs one program on one core at a time, so this is what uses a second core.
+``split="members"``: each chunk's member axis is sharded over a one-dimensional
+``jax.sharding.Mesh`` and XLA partitions the vmapped flight (nothing is communicated
+but the loop's "anyone still flying" test); compiled in-process only.
 
 Multi-host (for users who outgrow one machine): start every process with
 ``jax.distributed.initialize(coordinator_address, num_processes, process_id)`` and call
@@ -25,6 +33,8 @@ local processes in ``tests/test_ensemble.py``).
 from __future__ import annotations
 
 import dataclasses
+import queue
+import threading
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -195,6 +205,73 @@ _chunk = eqx.filter_jit(_chunk_fn)
 _chunk_kept = aot_jit(_chunk_fn)
 
 
+def _on_device(tree: Any, device: jax.Device) -> Any:
+    """``tree`` with every array leaf committed to ``device``. A CPU array moves to
+    another CPU device through its NumPy view, which ``jax.device_put`` aliases (an
+    aligned buffer is not copied: the memory-mapped wind grid is shared by every CPU
+    device, and only the pages a flight reads are read); anything else is copied."""
+
+    def put(x: Any) -> Any:
+        if not isinstance(x, jax.Array):
+            return x
+        host = device.platform == "cpu" and isinstance(x.dtype, np.dtype)
+        if host and all(d.platform == "cpu" for d in x.devices()):
+            return jax.device_put(np.asarray(x), device)
+        return jax.device_put(x, device)
+
+    return jax.tree.map(put, tree)
+
+
+def _run_streams(
+    chunks: list[int],
+    streams: Sequence[jax.Device | None],
+    run_chunk: Callable[[int, jax.Device | None], Any],
+    on_done: Callable[[int, Any], None],
+) -> None:
+    """``run_chunk(c, stream)`` for every chunk ``c``, ``on_done(c, result)`` in this
+    (the calling) thread as each finishes. One stream: in order, here. Several: one
+    thread per stream, each taking the next chunk when its last one is done; the first
+    error stops the others after their current chunk and is raised here."""
+    if len(streams) == 1:
+        for c in chunks:
+            on_done(c, run_chunk(c, streams[0]))
+        return
+    todo: queue.SimpleQueue[int] = queue.SimpleQueue()
+    for c in chunks:
+        todo.put(c)
+    finished: queue.SimpleQueue[tuple[int, Any, BaseException | None]] = queue.SimpleQueue()
+    stop = threading.Event()
+
+    def work(stream: jax.Device | None) -> None:
+        while not stop.is_set():
+            try:
+                c = todo.get_nowait()
+            except queue.Empty:
+                return
+            try:
+                finished.put((c, run_chunk(c, stream), None))
+            except BaseException as e:  # handed to the calling thread
+                finished.put((c, None, e))
+                return
+
+    threads = [
+        threading.Thread(target=work, args=(s,), name=f"habjax-chunks-{i}", daemon=True)
+        for i, s in enumerate(streams)
+    ]
+    for t in threads:
+        t.start()
+    try:
+        for _ in chunks:
+            c, res, err = finished.get()
+            if err is not None:
+                raise err
+            on_done(c, res)
+    finally:
+        stop.set()
+        for t in threads:
+            t.join()
+
+
 def run_ensemble(
     nominal: Params,
     env: Env,
@@ -205,6 +282,7 @@ def run_ensemble(
     uncertainty: Uncertainty | None = None,
     chunk_size: int | None = None,
     devices: Sequence[jax.Device] | None = None,
+    split: str = "chunks",
     progress: Callable[[int, int], None] | None = None,
     host_index: int = 0,
     host_count: int = 1,
@@ -219,9 +297,13 @@ def run_ensemble(
         key: PRNG key or integer seed; member i uses ``fold_in(key, i)``.
         uncertainty: sigmas (default :class:`Uncertainty()`).
         chunk_size: members per compiled call (None: :func:`chunk_size_for`; ensembles
-            smaller than that use the next power of two; rounded up to a multiple of the
-            device count); the last chunk is padded and the padding discarded.
-        devices: devices to shard each chunk over (default: ``jax.local_devices()``).
+            smaller than that use the next power of two; with ``split="members"``
+            rounded up to a multiple of the device count); the last chunk is padded and
+            the padding discarded.
+        devices: the devices that run the chunks (default: ``jax.local_devices()``).
+        split: with several devices, ``"chunks"`` (each chunk whole on one device, the
+            devices running at once, one host thread each) or ``"members"`` (each
+            chunk's member axis sharded over all of them); see the module docstring.
         progress: called as ``progress(members_done, n_members)`` after each chunk.
         host_index, host_count: multi-host split of the chunks (see module docstring).
         prior: a learned vehicle's :class:`~habjax.learned.VehiclePrior` (None: none),
@@ -244,34 +326,55 @@ def run_ensemble(
     # Small ensembles use the next power of two (at most 2x padding), so a server asked
     # for many different sizes compiles a handful of programs, not one per size.
     chunk = min(chunk_size, 1 << max(n_members - 1, 0).bit_length())
-    chunk = -(-chunk // nd) * nd
+    if split not in ("chunks", "members"):
+        raise InputError("split", split, "chunks or members", f"unknown split {split!r}")
+    if split == "members":
+        chunk = -(-chunk // nd) * nd
     n_chunks = -(-n_members // chunk)
     sharding = None
-    if nd > 1:
+    if nd > 1 and split == "members":
         mesh = Mesh(np.array(devs), ("members",))
         sharding = NamedSharding(mesh, PartitionSpec("members"))
     n_forecast = max(int(env.wind.n_members), 1)
     unc_arr = unc.as_arrays(nominal.launch_lat_deg.dtype)
-    parts: list[FlightResult] = []
-    indices: list[np.ndarray] = []
-    done = 0
-    for c in range(n_chunks):
-        if c % host_count != host_index:
-            continue
+    mine = [c for c in range(n_chunks) if c % host_count == host_index]
+    # split="chunks": one stream per device, at most one per chunk; a single stream on
+    # one device keeps the default placement (the kept program of a one-device run).
+    streams: list[jax.Device | None] = [None]
+    if split == "chunks" and nd > 1 and len(mine) > 1:
+        streams = list(devs[: len(mine)])
+    inputs: dict[Any, tuple[Any, ...]] = {}
+
+    def run_chunk(c: int, stream: jax.Device | None) -> FlightResult:
         idx = np.arange(c * chunk, (c + 1) * chunk, dtype=np.int32)
-        idx_dev = jax.device_put(idx, sharding)  # (None: the default device; no program)
         run = _chunk_kept if sharding is None else _chunk
-        res = run(nominal, unc_arr, key, idx_dev, env, cfg, n_forecast, prior)
-        res = jax.tree.map(np.asarray, res)
+        args: tuple[Any, ...] = (nominal, unc_arr, key, env, prior)
+        if stream is None:  # one device, or sharded over all of them
+            idx_dev = jax.device_put(idx, sharding)  # (None: the default device; no program)
+        else:  # this stream's device, its inputs put there once (no copy on the CPU)
+            if stream not in inputs:
+                inputs[stream] = _on_device(args, stream)
+            args, idx_dev = inputs[stream], jax.device_put(idx, stream)
+        p, u, k, e, pr = args
+        return jax.tree.map(np.asarray, run(p, u, k, idx_dev, e, cfg, n_forecast, pr))
+
+    parts: dict[int, FlightResult] = {}
+    done = 0
+
+    def on_done(c: int, res: FlightResult) -> None:
+        nonlocal done
         keep = min(chunk, n_members - c * chunk)
-        parts.append(jax.tree.map(lambda a, k=keep: a[:k], res))
-        indices.append(idx[:keep])
+        parts[c] = jax.tree.map(lambda a: a[:keep], res)
         done += keep
         if progress is not None:
             progress(done, n_members)
+
+    if mine:
+        _run_streams(mine, streams, run_chunk, on_done)
     if not parts:
         raise ValueError(
             f"host index: host {host_index} of {host_count} has no chunk of {n_chunks}"
         )
-    results = jax.tree.map(lambda *a: np.concatenate(a, axis=0), *parts)
+    results = jax.tree.map(lambda *a: np.concatenate(a, axis=0), *(parts[c] for c in mine))
+    indices = [np.arange(c * chunk, min((c + 1) * chunk, n_members), dtype=np.int32) for c in mine]
     return EnsembleRun(results, np.concatenate(indices), n_members, n_chunks, chunk, nd)

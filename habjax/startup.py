@@ -30,6 +30,12 @@ dtype)`` of a Python number and ``jax.random.PRNGKey`` each run a little XLA pro
 for setting up MLIR and the lowering: 0.1-0.3 s of a warm ``habjax predict`` whose
 flight program itself is loaded precompiled (:mod:`habjax.aot`). Same dtypes, same
 bits.
+
+:func:`use_cpu_cores` gives jax one CPU device per usable core before its backend
+starts: XLA:CPU runs a flight program on one core at a time (a chunk of 10^4 members
+keeps one core busy; two programs dispatched to one device run one after the other), so
+an ensemble's chunks spread over two CPU devices run on both cores at once
+(:mod:`habjax.ensemble`).
 """
 
 from __future__ import annotations
@@ -46,7 +52,15 @@ from typing import TYPE_CHECKING, Any
 if TYPE_CHECKING:
     import jax
 
-__all__ = ["device_array", "exit_process", "import_jax", "pause_gc", "prng_key", "resume_gc"]
+__all__ = [
+    "device_array",
+    "exit_process",
+    "import_jax",
+    "pause_gc",
+    "prng_key",
+    "resume_gc",
+    "use_cpu_cores",
+]
 
 #: True while :func:`pause_gc` holds the collector off.
 _gc_paused = False
@@ -114,6 +128,50 @@ def exit_process(status: int) -> int:
         except (OSError, ValueError):  # a closed pipe: nothing more to say
             pass
     os._exit(status)
+
+
+#: Environment variable: the number of CPU devices :func:`use_cpu_cores` asks for
+#: (1: one, as jax's default; unset: one per usable core).
+CPU_DEVICES_ENV = "HABJAX_CPU_DEVICES"
+
+
+def use_cpu_cores(streams: int) -> int:
+    """Before jax's backend starts (jax imported, no array made yet): ask for
+    ``min(streams, usable cores)`` CPU devices (``$HABJAX_CPU_DEVICES`` instead when
+    set; a count the user gave ``XLA_FLAGS`` or ``jax_num_cpu_devices`` is kept).
+    Returns the number of CPU devices asked for (0: nothing changed, because the
+    backend had started, a count was given, or one device is enough). Only the CPU
+    client changes; a GPU stays the default device."""
+    import jax
+
+    if "xla_force_host_platform_device_count" in os.environ.get("XLA_FLAGS", ""):
+        return 0
+    if int(getattr(jax.config, "jax_num_cpu_devices", -1)) >= 0:
+        return 0
+    raw = os.environ.get(CPU_DEVICES_ENV, "").strip()
+    try:
+        cores = len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not Linux
+        cores = os.cpu_count() or 1
+    n = min(streams, cores)
+    if raw:
+        try:
+            n = int(raw)
+        except ValueError:
+            n = 0
+        if n < 1:
+            from habjax.inputs import InputError
+
+            raise InputError(
+                CPU_DEVICES_ENV, raw, "an integer >= 1", f"{CPU_DEVICES_ENV}={raw!r}: must be >= 1"
+            )
+    if n <= 1:
+        return 0
+    try:
+        jax.config.update("jax_num_cpu_devices", n)
+    except RuntimeError:  # the backend has started: its devices stay
+        return 0
+    return n
 
 
 def device_array(x: Any, dtype: Any) -> jax.Array:

@@ -115,38 +115,64 @@ def test_bad_uncertainty_and_members(built):
 
 
 _DEVICE_SCRIPT = """
-import json, os, jax
+import json, sys, jax
 jax.config.update("jax_enable_x64", True)
-from habjax.ensemble import run_ensemble
+from habjax import aot, cache, ensemble
 from habjax.prediction import Flight, Launch, build
 from habjax.winds.analytic import SeedProfileWind
+split = sys.argv[1]
+cache._aot_dir = cache.Path(sys.argv[2])
 b = build(Launch(52.0, 0.0, 0.0, "2026-05-01T18:00:00Z"), Flight(), SeedProfileWind(),
           dt_s=60.0, wind_error=True)
-r = run_ensemble(b.params, b.env, b.cfg, 24, key=3, chunk_size=12)
-print(json.dumps({"devices": r.n_devices, "lon": r.results.land_lon_deg.tolist()}))
+out = {"devices": len(jax.devices())}
+for run in ("first", "second"):  # the second as a new process would: nothing in memory
+    ensemble._chunk_kept = aot.aot_jit(ensemble._chunk_fn)
+    r = ensemble.run_ensemble(b.params, b.env, b.cfg, 36, key=3, chunk_size=12, split=split)
+    out[run] = {"stats": ensemble._chunk_kept.stats, "lon": r.results.land_lon_deg.tolist(),
+                "index": r.member_index.tolist(), "n_devices": r.n_devices}
+print(json.dumps(out))
 """
 
 
-@pytest.mark.parametrize("n_devices", [1, 2])
-def test_device_count_invariance(n_devices, built):
-    env = dict(os.environ)
-    env["XLA_FLAGS"] = f"--xla_force_host_platform_device_count={n_devices}"
-    env["JAX_PLATFORMS"] = "cpu"
+@pytest.mark.parametrize("split", ["chunks", "members"])
+def test_two_devices_give_the_one_device_ensemble(split, built, tmp_path):
+    """Two CPU devices (``jax_num_cpu_devices``), in a fresh process. ``split="chunks"``
+    (the default): three chunks spread over the two devices, run at once from two host
+    threads, bitwise the one-device ensemble (every member is flown by one device's
+    program on its own); each device's chunk program is kept (:mod:`habjax.aot`: two
+    stored, then two loaded and nothing compiled). ``split="members"``: each chunk
+    sharded over both devices, equal to float64 rounding."""
+    env = dict(os.environ, JAX_NUM_CPU_DEVICES="2", JAX_PLATFORMS="cpu")
+    env.pop("HABJAX_NO_COMPILE_CACHE", None)
+    env.pop("XLA_FLAGS", None)
     out = subprocess.run(
-        [sys.executable, "-c", _DEVICE_SCRIPT],
+        [sys.executable, "-c", _DEVICE_SCRIPT, split, str(tmp_path)],
         capture_output=True,
         text=True,
         env=env,
         cwd=REPO_ROOT,
         timeout=300,
-        check=True,
     )
+    assert out.returncode == 0, out.stderr[-3000:]
     got = json.loads(out.stdout.strip().splitlines()[-1])
-    assert got["devices"] == n_devices
-    ref = run_ensemble(built.params, built.env, built.cfg, 24, key=3, chunk_size=24)
-    # Same members, same draws: equal to float64 rounding (the SPMD-partitioned program
-    # may contract a multiply-add differently, ~1e-14 relative).
-    np.testing.assert_allclose(np.asarray(got["lon"]), ref.results.land_lon_deg, rtol=1e-12)
+    assert got["devices"] == 2 and got["first"]["n_devices"] == 2
+    ref = run_ensemble(built.params, built.env, built.cfg, 36, key=3, chunk_size=12)
+    assert ref.n_devices == 1
+    for run in ("first", "second"):
+        assert got[run]["index"] == list(range(36))
+        lon = np.asarray(got[run]["lon"])
+        if split == "chunks":
+            np.testing.assert_array_equal(lon, ref.results.land_lon_deg)
+        else:  # the SPMD-partitioned program may contract a multiply-add differently
+            np.testing.assert_allclose(lon, ref.results.land_lon_deg, rtol=1e-12)
+    if split == "chunks":
+        assert got["first"]["stats"] == {"compiled": 2, "loaded": 0, "stored": 2}
+        assert got["second"]["stats"] == {"compiled": 0, "loaded": 2, "stored": 0}
+
+
+def test_unknown_split_is_named(built):
+    with pytest.raises(ValueError, match="split"):
+        run_ensemble(built.params, built.env, built.cfg, 10, split="rows")
 
 
 def test_dispersion_of_a_known_gaussian():

@@ -119,7 +119,7 @@ _WATCHED_PREDICT = (
     "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
     "    rc = habjax.cli._main(sys.argv[1:])\n"
     "print(json.dumps({'rc': rc, 'lowered': len(lowered), 'modules': sorted(sys.modules),"
-    " 'out': out.getvalue()}))"
+    " 'out': out.getvalue(), 'devices': len(jax.devices())}))"
 )
 
 
@@ -151,8 +151,10 @@ def test_warm_predict_on_gfs_lowers_no_program_and_imports_no_plotting_or_io_sta
     tmp_path: Path,
 ) -> None:
     """A warm ``habjax predict --members`` on a ``.dat`` GFS (the wind grid memory-mapped
-    from the cache, JSON out) runs the nominal flight's and the chunk's programs loaded
-    from the kept executables and builds its inputs on the host: jax lowers nothing
+    from the cache, JSON out; two chunks on two CPU devices, ``HABJAX_CPU_DEVICES=2``,
+    as on a 2-core machine) runs the nominal flight's and each device's chunk programs
+    loaded from the kept executables and builds its inputs on the host (the second
+    device's inputs are the first's memory, :func:`habjax.ensemble._on_device`): jax lowers nothing
     (before the host-built scalars and key, four little conversion and seeding programs
     were lowered and looked up, 0.1-0.3 s), the summary (dispersion, water probability)
     is NumPy, and neither plotting nor scipy, xarray, pandas, cfgrib or the server is
@@ -160,11 +162,12 @@ def test_warm_predict_on_gfs_lowers_no_program_and_imports_no_plotting_or_io_sta
     :func:`test_compile_cache_is_on_by_default_and_can_be_turned_off`; the physics
     profile's set-up: checked here too, on the same warm grid.)"""
     args = ["--launch-latitude", "38", "--launch-longitude", "-76", "--no-progress"]
-    args += ["--members", "64"]
+    args += ["--members", "128", "--chunk-size", "64"]
     args += ["--launch-datetime", "2026-05-01T19:00:00Z"]
     args += ["--winds", str(require_path(SHARED_DATA / "winds" / "gfs-2026050118z"))]
     env = {k: v for k, v in os.environ.items() if not k.startswith("HABJAX_NO_")}
     env["HABJAX_CACHE_DIR"] = str(tmp_path)
+    env["HABJAX_CPU_DEVICES"] = "2"
     prime = subprocess.run(
         [sys.executable, "-m", "habjax.cli", "predict", *args],
         env=env,
@@ -174,6 +177,7 @@ def test_warm_predict_on_gfs_lowers_no_program_and_imports_no_plotting_or_io_sta
     assert prime.returncode == 0, prime.stderr[-2000:]
     got = _watched_predict(args, env)
     assert got["out"].encode() == prime.stdout  # the same bytes
+    assert got["devices"] == 2
     assert got["lowered"] == 0
     assert not [m for m in NOT_ON_PREDICT if m in got["modules"]]
     _physics_setup_lowers_nothing_when_warm(args[args.index("--winds") + 1], env)
@@ -214,6 +218,48 @@ def _physics_setup_lowers_nothing_when_warm(gfs: str, env: dict[str, str]) -> No
     assert outs[1][0] == "0"
     assert outs[1][1] == "False"  # the burst altitude and ascent rates: no scipy
     assert outs[1][1:] == outs[0][1:]
+
+
+#: Asks for ``argv[1]`` streams' CPU devices, then again once the backend has started.
+_CORES = (
+    "import json, os, sys\n"
+    "from habjax.startup import import_jax, use_cpu_cores\n"
+    "import_jax()\n"
+    "import jax\n"
+    "asked = use_cpu_cores(int(sys.argv[1]))\n"
+    "n = len(jax.devices('cpu'))\n"
+    "print(json.dumps([asked, n, use_cpu_cores(8), len(os.sched_getaffinity(0))]))"
+)
+
+
+def test_use_cpu_cores_asks_for_a_device_per_core_before_the_backend_starts() -> None:
+    """``use_cpu_cores(streams)``: min(streams, usable cores) CPU devices (nothing when
+    that is 1); ``$HABJAX_CPU_DEVICES`` instead when set; a count in ``XLA_FLAGS`` is
+    the user's and kept; once the backend has started nothing changes."""
+    import pytest
+
+    from habjax.inputs import InputError
+    from habjax.startup import CPU_DEVICES_ENV, use_cpu_cores
+
+    base = {k: v for k, v in os.environ.items() if k not in (CPU_DEVICES_ENV, "XLA_FLAGS")}
+    base.pop("JAX_NUM_CPU_DEVICES", None)
+
+    def run(streams: int, **extra: str) -> list[int]:
+        return json.loads(_python(_CORES, [str(streams)], base | extra).strip().splitlines()[-1])
+
+    asked, n, again, cores = run(3)
+    want = min(3, cores)
+    assert (asked, n, again) == (want if want > 1 else 0, want, 0)
+    assert run(3, **{CPU_DEVICES_ENV: "1"})[:2] == [0, 1]
+    assert run(1, **{CPU_DEVICES_ENV: "3"})[:2] == [3, 3]
+    flags = "--xla_force_host_platform_device_count=1"
+    assert run(3, XLA_FLAGS=flags)[:2] == [0, 1]
+    os.environ[CPU_DEVICES_ENV] = "none"
+    try:
+        with pytest.raises(InputError, match=CPU_DEVICES_ENV):
+            use_cpu_cores(2)
+    finally:
+        del os.environ[CPU_DEVICES_ENV]
 
 
 def test_host_built_inputs_are_bitwise_jax_s() -> None:
