@@ -77,7 +77,8 @@ class Batcher:
         self.batches = 0
         self.rows = 0
         self._items: list[tuple[list[FlightRow], asyncio.Future, asyncio.AbstractEventLoop]] = []
-        self._pending = 0
+        self._pending = 0  # rows queued or flying (the max_pending limit)
+        self._queued = 0  # rows of self._items (the batch being collected)
         self._cv = threading.Condition()
         self._stop = False
         self._thread = threading.Thread(target=self._loop, name="habjax-batcher", daemon=True)
@@ -96,8 +97,13 @@ class Batcher:
                 )
             self._items.append((rows, fut, loop))
             self._pending += len(rows)
+            self._queued += len(rows)
             self._last_s = time.monotonic()
-            self._cv.notify()
+            # Wake the batcher only when it waits for a first row or its batch is full:
+            # within the window it sleeps until the deadline (a wake-up per request
+            # was a GIL hand-off per request between the event loop and this thread).
+            if len(self._items) == 1 or self._queued >= self.engine.batch_sizes[-1]:
+                self._cv.notify()
         return fut
 
     def _take(self) -> list[tuple[list[FlightRow], asyncio.Future, Any]] | None:
@@ -111,12 +117,13 @@ class Batcher:
             # concurrent requests has all arrived), at the latest window_s after it
             # opened, or when it fills the largest batch size.
             deadline = time.monotonic() + self.window_s
-            while sum(len(r) for r, _, _ in self._items) < full:
+            while self._queued < full:
                 left = min(deadline, self._last_s + self.gap_s) - time.monotonic()
                 if left <= 0:
                     break
                 self._cv.wait(left)
             items, self._items = self._items, []
+            self._queued = 0
         return items
 
     @staticmethod
