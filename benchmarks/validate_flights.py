@@ -6,8 +6,10 @@ Run from the repository root: ``python benchmarks/validate_flights.py [--members
 For every held-out flight: the joint fit (habjax.fit, default settings, Laplace
 uncertainty) on the *other six* flights is turned into a vehicle (habjax.learned:
 drag-law covariance, hierarchical fill and parachute-CdA populations with Student-t
-predictive laws, a burst-diameter ratio to the catalogue nominal that is Weibull with an
-early-burst part, drawn averaged over the Weibull parameters' posterior), and the
+predictive laws, a burst-diameter ratio to the catalogue nominal with an early-burst
+part and a normal part whose family, Weibull, log-normal or normal, the training flights
+choose by likelihood (habjax.burst_law), drawn averaged over its parameters' posterior),
+and the
 held-out flight is predicted as an ensemble
 from its logged neck lift, payload and balloon mass, launched at its logged launch
 point and time, in its own ascent-derived winds (habjax.winds.flight.flight_derived_wind,
@@ -33,7 +35,9 @@ of its hits (loo_calibration.py); the members' joint ascent/burst spread behind 
 to burst, beside the held-out flights' errors (loo_calibration.time_to_burst_joint).
 
 Writes ``benchmarks/results/validate_flights.json`` (with the SHA-256 of this script, which
-tests/test_learned.py checks: edit the script, rerun it) and prints the tables.
+tests/test_learned.py checks: edit the script, rerun it) and prints the tables; while it
+runs, ``validate_flights.partial`` beside it holds the folds done so far (a failed run
+leaves it; a finished one removes it, :func:`write_results`).
 """
 
 from __future__ import annotations
@@ -365,7 +369,7 @@ def early_burst_probability(
     fl: fit.FlightData, veh: learned.LearnedVehicle, unc: Uncertainty
 ) -> dict[str, float]:
     """P(burst diameter <= the observed one) for an early burst, from each model's burst
-    law: the vehicle's two-part law (Weibull and early part, habjax.populations.BurstLaw;
+    law: the vehicle's two-part law (normal part and early part, habjax.burst_law.BurstLaw;
     at its fill median for the flight), and the hand-set log-normal
     ``Uncertainty.burst_diameter_frac`` about the catalogue value (logged fill) of the
     other models. The observed diameter is the gas's at the observed burst altitude
@@ -387,6 +391,7 @@ def early_burst_probability(
         "observed_ratio_logged_fill": ratio_d,
         "vehicle": veh.burst.cdf_ratio(ratio_v),
         "vehicle_early_fraction": veh.burst.early_fraction,
+        "vehicle_family": veh.burst.family,
         **{m: p_hand for m in MODELS if m != "vehicle"},
     }
 
@@ -461,14 +466,24 @@ def main() -> None:
     out["summary"] = summarise(list(out["flights"].values()))
     out["transfer_diagnosis"] = transfer_diagnosis(flights)
     out["flight_names"] = names
+    out["burst_family_by_fold"] = {
+        k: r["learned_vehicle"]["burst"]["distribution"] for k, r in out["flights"].items()
+    }
     out["readme_table_markdown"] = markdown(out)
     out["wall_s"] = time.perf_counter() - t_all
     print(out["readme_table_markdown"])
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = args.out.with_suffix(".tmp")
-    tmp.write_text(json.dumps(out, indent=1))
-    tmp.replace(args.out)
+    write_results(out, args.out)
     print(f"wrote {args.out} ({out['wall_s']:.0f} s)")
+
+
+def write_results(out: dict[str, Any], path: Path) -> None:
+    """Write the finished run's JSON atomically (a temporary file, then rename) and
+    remove the run's ``.partial`` file of folds done so far."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(out, indent=1))
+    tmp.replace(path)
+    path.with_suffix(".partial").unlink(missing_ok=True)
 
 
 def summarise(recs: list[dict[str, Any]]) -> dict[str, Any]:
@@ -577,8 +592,8 @@ def markdown(out: dict[str, Any]) -> str:
             lines.append(
                 f"{name} burst early (diameter {p['observed_ratio_vehicle_fill']:.2f} of "
                 f"nominal): P(burst diameter <= observed) = {p['vehicle']:.2g} (vehicle: "
-                f"Weibull with an early-burst part of probability "
-                f"{p['vehicle_early_fraction']:.2f}), {p['default']:.2g} (hand-set 4 % "
+                f"{p.get('vehicle_family', 'weibull')} normal part with an early-burst part of "
+                f"probability {p['vehicle_early_fraction']:.2f}), {p['default']:.2g} (hand-set 4 % "
                 "log-normal)"
             )
     diag = out.get("transfer_diagnosis")

@@ -2,7 +2,7 @@
 
 The vehicle's fill population (:class:`habjax.populations.Population`, the fill's
 residual about its free-lift-fraction line) and its burst law
-(:class:`habjax.populations.BurstLaw`, the normal bursts' Weibull) are fitted from the
+(:class:`habjax.burst_law.BurstLaw`, the normal bursts' part) are fitted from the
 same flights, and over the EOSS flights they are not independent: in every
 leave-one-out training set the flights whose fill sits below the line burst at larger
 diameters (over the normal bursts, sample correlation -0.6 to -0.98; a heavier, thicker
@@ -11,10 +11,11 @@ flight that is slow because its free lift is low then also bursts high, and its 
 burst (burst altitude over ascent rate) lies further out than independent draws put it.
 
 The dependence is a Gaussian copula (the marginal laws stay the populations'): a member
-draws its fill from a standard normal ``z_fill`` and its normal burst's Weibull by the
+draws its fill from a standard normal ``z_fill`` and its normal burst by the
 inverse CDF of ``Phi(rho z_fill + sqrt(1 - rho^2) z')``. ``rho`` is estimated from the
 training flights' fill residuals and the normal scores of their burst ratios under the
-Weibull, and, with a handful of flights, carried with its uncertainty: Fisher's
+burst law's normal part (its family's, :mod:`habjax.burst_law`), and, with a handful
+of flights, carried with its uncertainty: Fisher's
 ``atanh(r) ~ N(atanh(rho), 1 / (n - 3))`` (Fisher 1921, *Metron* 1, 3), so that with a flat
 prior on ``atanh(rho)`` a member's ``rho`` is ``tanh`` of a draw of ``N(atanh r, 1 / (n -
 3))`` (the posterior predictive, as the burst law's Weibull parameters are drawn). Fewer
@@ -24,7 +25,7 @@ than four normal bursts: no dependence (independent draws, as before).
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -56,7 +57,7 @@ class FillBurstDependence:
     def to_json(self) -> dict[str, Any]:
         return {
             "copula": "gaussian",
-            "of": "fill residual (log, about its covariate line) and normal-burst Weibull score",
+            "of": "fill residual (log, about its covariate line) and normal-burst normal score",
             "fisher_z": self.fisher_z,
             "fisher_z_sd": self.fisher_z_sd,
             "mean_corr": self.mean_corr(),
@@ -89,20 +90,28 @@ class FillBurstDependence:
 def fit_fill_burst_dependence(
     fill_residual: Sequence[float] | np.ndarray,
     burst_ratio: Sequence[float] | np.ndarray,
-    shape_k: float,
-    scale_ratio: float,
+    shape_k: float | None = None,
+    scale_ratio: float | None = None,
+    score: Callable[[np.ndarray], np.ndarray] | None = None,
 ) -> FillBurstDependence:
     """The copula's correlation posterior from the normal bursts' log-fill residuals and
-    burst-diameter ratios (the Weibull's ``shape_k``, ``scale_ratio`` give each ratio's
-    normal score ``Phi^-1(F(ratio))``); fewer than four flights or no variation: none."""
+    burst-diameter ratios, each ratio's normal score ``Phi^-1(F(ratio))`` under the
+    burst law's normal part: ``score`` (the law's own,
+    :meth:`habjax.burst_law.BurstLaw.normal_score`) or a Weibull of ``shape_k``,
+    ``scale_ratio``; fewer than four flights or no variation: none."""
     e = np.asarray(fill_residual, float)
     x = np.asarray(burst_ratio, float)
     ok = np.isfinite(e) & np.isfinite(x) & (x > 0)
     e, x = e[ok], x[ok]
     if e.size < 4 or np.ptp(e) <= 0 or np.ptp(x) <= 0:
         return FillBurstDependence(n=int(e.size))
-    u = -np.expm1(-((x / scale_ratio) ** shape_k))
-    score = special.ndtri(np.clip(u, 1e-12, 1.0 - 1e-12))
-    r = float(np.corrcoef(e, score)[0, 1])
+    if score is None:
+        if shape_k is None or scale_ratio is None:
+            raise ValueError("score: give the law's score or a Weibull's shape_k, scale_ratio")
+        u = -np.expm1(-((x / scale_ratio) ** shape_k))
+        z_b = special.ndtri(np.clip(u, 1e-12, 1.0 - 1e-12))
+    else:
+        z_b = np.asarray(score(x), float)
+    r = float(np.corrcoef(e, z_b)[0, 1])
     z = math.atanh(min(max(r, -_R_MAX), _R_MAX))
     return FillBurstDependence(z, 1.0 / math.sqrt(e.size - 3.0), r, int(e.size))

@@ -10,18 +10,18 @@ restricted maximum-likelihood values (the normal-normal random-effects model;
 DerSimonian and Laird 1986, *Controlled Clinical Trials* 7, 177; REML so that ``tau`` is
 the ``n - 1`` scatter a Student-t of ``n - 1`` dof needs), on the log scale for positive
 quantities. The burst diameter, as a ratio to the catalogue's nominal burst diameter of
-each flight's balloon (so it transfers between sizes), follows a Weibull law as in
-ASTRA (Sobester et al. 2014, *J. Aircraft* 51, 1151; ASTRA ships shape k = 14.36): its
-shape and scale are the maximum a posteriori values with a log-normal prior on k centred
-on ASTRA's (sd 0.5 in ln k), so that five or six flights do not claim a sharper law than
-the many bursts ASTRA's value came from; beside it an early-burst part (a flawed or
-damaged balloon bursts anywhere below where sound ones do: uniform from half the nominal
-diameter to the Weibull's 1 % quantile) whose probability is the Jeffreys posterior mean
-of the flights' early bursts, fitted jointly by EM (:func:`fit_burst_mixture`), so a
-handful of normal bursts still leaves an early one a probability; a new burst is drawn
-from the Weibull averaged over its shape's and scale's posterior
-(:func:`~habjax.populations.weibull_parameter_posterior`: five normal bursts pin the
-scale to ~3 % and the shape to ~30 %, which widens the law's tails). A new flight's fill
+each flight's balloon (so it transfers between sizes), follows a two-part law
+(:mod:`habjax.burst_law`): normal bursts of a family chosen from the fit's flights by
+likelihood (Weibull as in ASTRA, Sobester et al. 2014, *J. Aircraft* 51, 1151, shape k
+= 14.36; log-normal; normal: two parameters each), each with a prior of ASTRA's spread
+so that five or six flights do not claim a sharper law than the many bursts ASTRA's
+value came from, and beside them an early-burst part (a flawed or damaged balloon
+bursts anywhere below where sound ones do: uniform from half the nominal diameter to
+the normal part's 1 % quantile) whose probability is the Jeffreys posterior mean of the
+flights' early bursts, fitted jointly by EM, so a handful of normal bursts still leaves
+an early one a probability; a new burst is drawn from the normal part averaged over its
+parameters' posterior (five normal bursts pin the centre to ~3 % and the spread to
+~30 %, which widens the law's tails). A new flight's fill
 and CdA are Student-t on the log scale (n - 2 and n - 1 degrees of freedom,
 scale ``tau sqrt(1 + 1/n)``): the predictive law of one more draw when the scatter
 itself is estimated from n flights.
@@ -57,9 +57,13 @@ absent: log-normal);
 ``cda_slope``: ``{"distribution": "normal", "mean", "sd_between", "sd_within", "n"}``;
 ``burst``: ``{"distribution": "weibull", "shape_k", "scale_ratio", "mean_ratio",
 "sd_ratio", "prior_shape_k", "n", "scale_m", "early_fraction", "early_ratio_low",
-"log_k_sd", "log_scale_sd", "log_k_scale_corr"}`` (``scale_m``: the Weibull scale of the
-absolute diameter, for a balloon without a catalogue value; the early part and the
-parameters' posterior sds and correlation optional, absent: 0);
+"log_k_sd", "log_scale_sd", "log_k_scale_corr", "selection_log_likelihood"}``
+(``scale_m``: the Weibull scale of the absolute diameter, for a balloon without a
+catalogue value; the early part, the parameters' posterior sds and correlation and the
+family selection optional, absent: 0 / none), or for ``"lognormal"`` (``"normal"``)
+``"median_ratio_center"``, ``"median_m"``, ``"log_sd"`` (``"mean_ratio_center"``,
+``"mean_m"``, ``"sd_ratio_scale"``), ``"posterior_dof"``, ``"n_effective"`` and the
+common keys (:class:`habjax.burst_law.BurstLaw`);
 ``fill_burst_dependence``: ``{"copula": "gaussian", "fisher_z", "fisher_z_sd",
 "mean_corr", "sample_corr", "n"}`` (optional; absent: independent);
 ``flights``: one object per flight (name, format, masses, gas, balloon, fitted values and
@@ -84,15 +88,12 @@ from jax import Array
 
 from habjax import balloon as bmod
 from habjax import drag as hdrag
+from habjax.burst_law import BurstLaw, fit_burst_law
 from habjax.copula import FillBurstDependence, fit_fill_burst_dependence
 from habjax.populations import (
-    ASTRA_SCALE_RATIO,
     ASTRA_WEIBULL_K,
-    EARLY_RATIO_LOW,
-    BurstLaw,
     Population,
     _get,
-    burst_mixture_weights,
     fit_burst_mixture,
     fit_weibull,
     free_lift_fraction,
@@ -116,7 +117,9 @@ __all__ = [
     "free_lift_fraction",
     "fit_weibull",
     "fit_burst_mixture",
+    "fit_burst_law",
     "weibull_mean_sd",
+    "weibull_parameter_posterior",
     "vehicle_from_fit",
     "read_vehicle",
     "write_vehicle",
@@ -186,8 +189,9 @@ class LearnedVehicle:
             raise ValueError("ascent_drag.covariance: not positive semi-definite")
 
     def burst_diameter_m(self, nominal_m: float | None) -> tuple[float, float]:
-        """Weibull (k, scale [m]) of the burst diameter of a balloon whose catalogue
-        burst diameter is ``nominal_m`` (None: the vehicle's own absolute law)."""
+        """Weibull k (the burst law's; ASTRA's for another family) and the normal
+        part's centre [m] (:class:`~habjax.burst_law.BurstLaw`) of a balloon whose
+        catalogue burst diameter is ``nominal_m`` (None: the vehicle's absolute law)."""
         if nominal_m is None:
             return self.burst.shape_k, self.burst.scale_m
         return self.burst.shape_k, self.burst.scale_ratio * float(nominal_m)
@@ -282,6 +286,7 @@ class LearnedVehicle:
         w, vecs = np.linalg.eigh(cov)
         chol = vecs * np.sqrt(np.clip(w, 0.0, None))  # cov = chol chol^T
         k, scale = self.burst_diameter_m(nominal_burst_m)
+        normal = self.burst.family == "normal"  # its sd is in the ratio's (metres') unit
         a = lambda x: jnp.asarray(x, dtype)
         return VehiclePrior(
             drag_mean=a(u),
@@ -299,6 +304,10 @@ class LearnedVehicle:
             slope_sd=a(math.hypot(self.cda_slope.sd_between, self.cda_slope.sd_within)),
             burst_k=a(k),
             burst_scale_m=a(scale),
+            burst_family=jnp.asarray(self.burst.family_code),
+            burst_sd=a(self.burst.sd * (scale / self.burst.scale_ratio if normal else 1.0)),
+            burst_dof=a(self.burst.dof if math.isfinite(self.burst.dof) else 1e6),
+            burst_n_eff=a(self.burst.n_eff if math.isfinite(self.burst.n_eff) else 1e12),
             burst_early_frac=a(self.burst.early_fraction),
             burst_early_lo_m=a(self.burst.early_range(scale)[0]),
             burst_early_hi_m=a(self.burst.early_range(scale)[1]),
@@ -317,10 +326,12 @@ class VehiclePrior(eqx.Module):
     multivariate normal in the unconstrained space), ``fill`` [-] and ``cda0_m2``
     [m^2] log-Student-t (``*_dof`` degrees of freedom; inf: log-normal), ``cda_slope``
     [-] normal, ``burst_diameter_m`` [m] from the two-part burst law
-    (:class:`~habjax.populations.BurstLaw`: with probability ``burst_early_frac``
-    uniform on ``[burst_early_lo_m, burst_early_hi_m]``, else Weibull by the inverse CDF
-    of a uniform, its ``ln k`` and ``ln scale`` first drawn from their posterior,
-    ``burst_log_*``: the posterior predictive; where ``fill_burst_z_sd`` > 0 that uniform
+    (:class:`~habjax.burst_law.BurstLaw`: with probability ``burst_early_frac``
+    uniform on ``[burst_early_lo_m, burst_early_hi_m]``, else the normal part's family
+    by the inverse CDF of a uniform, its parameters first drawn from their posterior
+    (Weibull ``ln k``, ``ln scale``: ``burst_log_*``; log-normal / normal: ``sigma``
+    scaled inverse-chi^2, then the centre): the posterior predictive; where
+    ``fill_burst_z_sd`` > 0 that uniform
     is ``Phi(rho z_fill + sqrt(1 - rho^2) z')`` of the fill's own normal draw, ``atanh
     rho ~ N(fill_burst_z, fill_burst_z_sd^2)``: :mod:`habjax.copula`). ``mean`` gives
     the nominal (medians, the MAP Weibull's median).
@@ -347,6 +358,13 @@ class VehiclePrior(eqx.Module):
     burst_log_k_scale_corr: Array
     fill_burst_z: Array  # the fill-burst copula's atanh(rho) posterior (habjax.copula)
     fill_burst_z_sd: Array
+    # The normal part's family (habjax.burst_law.FAMILIES index; 0 Weibull, where the
+    # fields below are unused) and, for the log-normal (1) and the normal (2), the
+    # posterior scale s (of ln D; of D [m]), its dof nu and the normal bursts' weight.
+    burst_family: Array
+    burst_sd: Array
+    burst_dof: Array
+    burst_n_eff: Array
 
     def _drag(self, u: Array) -> Array:
         return jnp.where(self.drag_log, jnp.exp(u), u)
@@ -380,6 +398,17 @@ class VehiclePrior(eqx.Module):
         u_c = jax.scipy.special.ndtr(rho_c * z_fill + jnp.sqrt(1.0 - rho_c * rho_c) * zc[1])
         uni = jnp.where(self.fill_burst_z_sd > 0, jnp.clip(u_c, 1e-12, 1.0 - 1e-12), uni)
         weibull = scale_m * jnp.power(-jnp.log1p(-uni), 1.0 / k_m)
+        # Log-normal / normal: sigma, then the centre, from their posterior (a fourth
+        # stream), then the burst by the inverse CDF of the same uniform.
+        kl = jax.random.split(jax.random.fold_in(key, 4), 2)
+        sig = self.burst_sd * student_t_scale(kl[0], self.burst_dof)
+        shift = sig / jnp.sqrt(self.burst_n_eff) * jax.random.normal(kl[1], (), dt)
+        z_b = jax.scipy.special.ndtri(uni)
+        log_normal = self.burst_scale_m * jnp.exp(shift + sig * z_b)
+        plain = jnp.maximum(self.burst_scale_m + shift + sig * z_b, lo)
+        normal_burst = jnp.select(
+            [self.burst_family == 0, self.burst_family == 1], [weibull, log_normal], plain
+        )
         return {
             "drag": self._drag(self.drag_mean + self.drag_chol @ z),
             "fill": jnp.exp(self.log_fill_mu + self.log_fill_sd * t_fill * z_fill),
@@ -387,7 +416,7 @@ class VehiclePrior(eqx.Module):
                 self.log_cda_mu + self.log_cda_sd * t_cda * jax.random.normal(ks[2], (), dt)
             ),
             "cda_slope": self.slope_mu + self.slope_sd * jax.random.normal(ks[3], (), dt),
-            "burst_diameter_m": jnp.where(early, lo + (hi - lo) * u2[1], weibull),
+            "burst_diameter_m": jnp.where(early, lo + (hi - lo) * u2[1], normal_burst),
         }
 
     def mean(self) -> dict[str, Array]:
@@ -396,7 +425,11 @@ class VehiclePrior(eqx.Module):
             "fill": jnp.exp(self.log_fill_mu),
             "cda0_m2": jnp.exp(self.log_cda_mu),
             "cda_slope": self.slope_mu,
-            "burst_diameter_m": self.burst_scale_m * jnp.power(math.log(2.0), 1.0 / self.burst_k),
+            "burst_diameter_m": jnp.where(
+                self.burst_family == 0,
+                self.burst_scale_m * jnp.power(math.log(2.0), 1.0 / self.burst_k),
+                self.burst_scale_m,  # the log-normal's and the normal's median
+            ),
         }
 
 
@@ -439,18 +472,7 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
     d = np.asarray(v["burst_diameter_m"], float)
     nominal = np.asarray([_nominal_burst(f) for f in flights], float)
     ratio = d / np.where(np.isfinite(nominal), nominal, np.nan)
-    k_w, lam_r, early = (
-        fit_burst_mixture(ratio[np.isfinite(ratio)])
-        if np.isfinite(ratio).any()
-        else (ASTRA_WEIBULL_K, ASTRA_SCALE_RATIO, 0.0)
-    )
-    lam_m_at_k = float(np.median(d) / np.log(2.0) ** (1.0 / k_w))  # absolute, same shape
-    burst_unc = (0.0, 0.0, 0.0)
-    if np.isfinite(ratio).any():  # the Weibull's parameter uncertainty (normal bursts)
-        r_ok = ratio[np.isfinite(ratio)]
-        burst_unc = weibull_parameter_posterior(
-            r_ok, burst_mixture_weights(r_ok, k_w, lam_r, early)
-        )
+    burst = fit_burst_law(ratio, d)  # the family chosen from these flights only
     phi = [
         free_lift_fraction(f.neck_lift_kg, f.balloon_mass_kg, f.payload_mass_kg) for f in flights
     ]
@@ -460,8 +482,10 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
     # The fill residuals and burst ratios of the normal bursts (responsibility > 1/2).
     fill_res = np.log(np.asarray(v["fill"], float)) - np.log([fill_pop.center_at(c) for c in phi])
     normal = np.isfinite(ratio)
-    normal[normal] = burst_mixture_weights(ratio[normal], k_w, lam_r, early) > 0.5
-    fill_burst = fit_fill_burst_dependence(fill_res[normal], ratio[normal], k_w, lam_r)
+    normal[normal] = burst.normal_weights(ratio[normal]) > 0.5
+    fill_burst = fit_fill_burst_dependence(
+        fill_res[normal], ratio[normal], score=burst.normal_score
+    )
     rows: list[dict[str, Any]] = []
     for i, f in enumerate(flights):
         rows.append(
@@ -498,16 +522,7 @@ def vehicle_from_fit(result: Any, flights: Sequence[Any], name: str = "vehicle")
             float(s["cda_slope"][0]) if np.isfinite(s["cda_slope"][0]) else 0.0,
             len(flights),
         ),
-        burst=BurstLaw(
-            k_w,
-            lam_r,
-            lam_m_at_k,
-            ASTRA_WEIBULL_K,
-            int(np.isfinite(ratio).sum()),
-            early,
-            EARLY_RATIO_LOW,
-            *burst_unc,
-        ),
+        burst=burst,
         fill_burst=fill_burst,
         flights=json.loads(json.dumps(rows)),
         fit=json.loads(  # JSON types (tuples become lists), so a file round trip is exact

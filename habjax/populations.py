@@ -14,8 +14,9 @@ quantity that changes from flight to flight.
   lambda)`` (posterior moments on a grid), which the burst law's predictive draws carry;
 * Student-t predictive laws of a new flight's fill and CdA (:attr:`Population.dof`,
   :func:`student_t_scale`): the scatter of a few flights is itself uncertain;
-* :class:`Population`, :class:`BurstLaw`: the fitted distributions as stored in
-  ``vehicle.json`` (:mod:`habjax.learned`), with their JSON readers.
+* :class:`Population`: a fitted distribution as stored in ``vehicle.json``
+  (:mod:`habjax.learned`), with its JSON reader; the burst law and its family are
+  :mod:`habjax.burst_law`'s.
 """
 
 from __future__ import annotations
@@ -31,7 +32,6 @@ from scipy import optimize, special
 __all__ = [
     "ASTRA_WEIBULL_K",
     "ASTRA_SCALE_RATIO",
-    "BurstLaw",
     "Population",
     "fit_weibull",
     "fit_burst_mixture",
@@ -494,103 +494,3 @@ class Population:
                 **extra,
             )
         raise ValueError(f"{where}.distribution: {dist!r}; allowed: lognormal, normal")
-
-
-@dataclass(frozen=True)
-class BurstLaw:
-    """Burst diameter ``D = ratio * D_nominal`` (or ``D`` itself with ``scale_m`` for a
-    balloon with no nominal): with probability ``1 - early_fraction`` a normal burst,
-    ratio ~ Weibull(k, ``scale_ratio``); with ``early_fraction`` an early burst, ratio
-    uniform on ``[early_ratio_low, q01]``, ``q01`` the Weibull's 1 % quantile
-    (:func:`fit_burst_mixture`). ``log_k_sd``, ``log_scale_sd``, ``log_k_scale_corr``:
-    the posterior uncertainty of the Weibull's ``(ln k, ln scale)``
-    (:func:`weibull_parameter_posterior`; 0: none): a new burst is drawn from a Weibull
-    whose parameters are drawn from it (the posterior predictive), and :meth:`cdf_ratio`
-    averages over it."""
-
-    shape_k: float
-    scale_ratio: float
-    scale_m: float
-    prior_shape_k: float
-    n: int
-    early_fraction: float = 0.0
-    early_ratio_low: float = EARLY_RATIO_LOW
-    log_k_sd: float = 0.0
-    log_scale_sd: float = 0.0
-    log_k_scale_corr: float = 0.0
-
-    @property
-    def mean_sd_ratio(self) -> tuple[float, float]:
-        return weibull_mean_sd(self.shape_k, self.scale_ratio)
-
-    def early_range(self, scale: float) -> tuple[float, float]:
-        """The early part's range for a Weibull of scale ``scale`` (ratio or metres)."""
-        hi = weibull_quantile(self.shape_k, scale, 0.01)
-        return self.early_ratio_low * scale / self.scale_ratio, hi
-
-    def cdf_ratio(self, ratio: float) -> float:
-        """P(burst ratio <= ``ratio``) under the two-part law (the Weibull part averaged
-        over its parameters' uncertainty: 20 x 20 Gauss-Hermite nodes)."""
-        zk, zl, w = _gauss_hermite_2d(self.log_k_scale_corr)
-        k = self.shape_k * np.exp(self.log_k_sd * zk)
-        lam = self.scale_ratio * np.exp(self.log_scale_sd * zl)
-        main = float(np.sum(w * -np.expm1(-((ratio / lam) ** k))))
-        lo, hi = self.early_range(self.scale_ratio)
-        early = min(max((ratio - lo) / max(hi - lo, 1e-12), 0.0), 1.0)
-        return self.early_fraction * early + (1.0 - self.early_fraction) * main
-
-    def to_json(self) -> dict[str, Any]:
-        m, s = self.mean_sd_ratio
-        return {
-            "distribution": "weibull",
-            "shape_k": self.shape_k,
-            "scale_ratio": self.scale_ratio,
-            "mean_ratio": m,
-            "sd_ratio": s,
-            "scale_m": self.scale_m,
-            "prior_shape_k": self.prior_shape_k,
-            "n": self.n,
-            "early_fraction": self.early_fraction,
-            "early_ratio_low": self.early_ratio_low,
-            "log_k_sd": self.log_k_sd,
-            "log_scale_sd": self.log_scale_sd,
-            "log_k_scale_corr": self.log_k_scale_corr,
-        }
-
-    @classmethod
-    def from_json(cls, d: dict[str, Any], where: str) -> BurstLaw:
-        if _get(d, "distribution", where) != "weibull":
-            raise ValueError(f"{where}.distribution: {d['distribution']!r}; allowed: weibull")
-        return cls(
-            _num(d, "shape_k", where, positive=True),
-            _num(d, "scale_ratio", where, positive=True),
-            _num(d, "scale_m", where, positive=True),
-            _num(d, "prior_shape_k", where, positive=True),
-            int(_num(d, "n", where, nonneg=True)),
-            _num(d, "early_fraction", where, nonneg=True) if "early_fraction" in d else 0.0,
-            _num(d, "early_ratio_low", where, positive=True)
-            if "early_ratio_low" in d
-            else EARLY_RATIO_LOW,
-            _num(d, "log_k_sd", where, nonneg=True) if "log_k_sd" in d else 0.0,
-            _num(d, "log_scale_sd", where, nonneg=True) if "log_scale_sd" in d else 0.0,
-            _corr(d, where),
-        )
-
-
-def _corr(d: dict[str, Any], where: str) -> float:
-    if "log_k_scale_corr" not in d:
-        return 0.0
-    r = _num(d, "log_k_scale_corr", where)
-    if not -1.0 <= r <= 1.0:
-        raise ValueError(f"{where}.log_k_scale_corr: must be in [-1, 1], got {r!r}")
-    return r
-
-
-def _gauss_hermite_2d(corr: float, n: int = 20) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nodes ``(z1, z2)`` and weights of a standard bivariate normal of correlation
-    ``corr`` (``n x n`` Gauss-Hermite product rule)."""
-    t, w = np.polynomial.hermite_e.hermegauss(n)
-    w = w / w.sum()
-    a, b = np.meshgrid(t, t, indexing="ij")
-    z2 = corr * a + math.sqrt(max(1.0 - corr * corr, 0.0)) * b
-    return a.ravel(), z2.ravel(), np.outer(w, w).ravel()
