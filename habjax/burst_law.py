@@ -237,23 +237,27 @@ class BurstLaw:
         num = (1.0 - self.early_fraction) * _plugin_pdf(self.family, x, *self._ab(self.scale_ratio))
         return np.asarray(num / np.maximum(num + self.early_fraction * f_e, 1e-300))
 
-    def cdf_ratio(self, ratio: float) -> float:
+    def cdf_ratio(self, ratio: Any) -> Any:
         """P(burst ratio <= ``ratio``) under the two-part law, the normal part averaged
         over its parameters' posterior (Weibull: 20 x 20 Gauss-Hermite nodes; the
-        others: their Student-t predictive, module docstring)."""
+        others: their Student-t predictive, module docstring). A float for a number, an
+        array for an array."""
+        x = np.asarray(ratio, float)
         if self.family == "weibull":
             zk, zl, w = _gauss_hermite_2d(self.log_k_scale_corr)
             k = self.shape_k * np.exp(self.log_k_sd * zk)
             lam = self.scale_ratio * np.exp(self.log_scale_sd * zl)
-            main = float(np.sum(w * -np.expm1(-((ratio / lam) ** k))))
+            main = np.sum(w * -np.expm1(-((x[..., None] / lam) ** k)), axis=-1)
         else:
-            y = math.log(max(ratio, 1e-300)) if self.family == "lognormal" else ratio
-            c = math.log(self.scale_ratio) if self.family == "lognormal" else self.scale_ratio
+            log = self.family == "lognormal"
+            y = np.log(np.maximum(x, 1e-300)) if log else x
+            c = math.log(self.scale_ratio) if log else self.scale_ratio
             scale = self.sd * math.sqrt(1.0 + 1.0 / self.n_eff)
-            main = float(stats.t.cdf((y - c) / scale, self.dof))
+            main = stats.t.cdf((y - c) / scale, self.dof)
         lo, hi = self.early_range(self.scale_ratio)
-        early = min(max((ratio - lo) / max(hi - lo, 1e-12), 0.0), 1.0)
-        return self.early_fraction * early + (1.0 - self.early_fraction) * main
+        early = np.clip((x - lo) / max(hi - lo, 1e-12), 0.0, 1.0)
+        out = self.early_fraction * early + (1.0 - self.early_fraction) * main
+        return float(out) if np.ndim(out) == 0 else out
 
     def to_json(self) -> dict[str, Any]:
         m, s = self.mean_sd_ratio
