@@ -15,6 +15,7 @@ habjax's ``ground`` (the ground the flight lands on). CSV and KML follow the for
 
 from __future__ import annotations
 
+import functools
 import math
 import re
 from collections.abc import Callable, Collection, Mapping
@@ -350,9 +351,23 @@ def input_error(exc: InputError) -> APIError:
 
 
 def iso(t_posix_s: float) -> str:
-    """RFC 3339 UTC with a ``Z`` (microseconds only when not whole seconds)."""
-    s = datetime.fromtimestamp(round(t_posix_s, 6), UTC).isoformat()
-    return s.replace("+00:00", "Z")
+    """RFC 3339 UTC with a ``Z`` (microseconds only when not whole seconds): the text of
+    ``datetime.fromtimestamp(round(t, 6), UTC).isoformat()`` (its microseconds rounded
+    half to even as it rounds them), with the whole seconds' text cached (a request
+    writes 4-5 times, most within the same second)."""
+    frac, whole = math.modf(round(t_posix_s, 6))
+    us = round(frac * 1e6)
+    if us >= 1_000_000:
+        whole, us = whole + 1.0, us - 1_000_000
+    elif us < 0:
+        whole, us = whole - 1.0, us + 1_000_000
+    head = _iso_seconds(int(whole))
+    return f"{head}.{us:06d}Z" if us else head + "Z"
+
+
+@functools.lru_cache(maxsize=1024)
+def _iso_seconds(t_posix_s: int) -> str:
+    return datetime.fromtimestamp(t_posix_s, UTC).isoformat()[:-6]  # without "+00:00"
 
 
 def datetimes(t_posix_s: np.ndarray) -> list[datetime]:

@@ -68,3 +68,23 @@ def test_json_answer_is_the_dict_answer_byte_for_byte(state):
         left += "left_wind_data" in doc["warnings"]
     assert profiles == {"standard_profile", "float_profile", "reverse_profile"}
     assert left >= 2  # the flights cut at the data's edge were among them
+
+
+def test_iso_is_the_datetime_text():
+    """:func:`habjax.server_tawhiri.iso` (its seconds' text cached) writes what
+    ``datetime.fromtimestamp(round(t, 6), UTC).isoformat()`` writes, at whole seconds,
+    half microseconds (rounded to even) and next to a second's end."""
+    import random
+    from datetime import UTC, datetime
+
+    from habjax.server_tawhiri import iso
+
+    rng = random.Random(0)
+    t0 = 1777658400.0
+    values = [rng.uniform(0.0, 4e9) for _ in range(20000)]
+    values += [t0 + k * 0.5e-6 for k in range(-3000, 3000)]
+    values += [t0 + rng.randrange(86400) + rng.randrange(10**7) / 1e7 for _ in range(20000)]
+    values += [t0 - 5e-7, t0 - 4e-7, t0 - 6e-7, 0.0, 1e-7, 0.9999999, t0 + 1.5e-6, t0 + 2.5e-6]
+    for t in values:
+        want = datetime.fromtimestamp(round(t, 6), UTC).isoformat().replace("+00:00", "Z")
+        assert iso(t) == want, t
