@@ -10,7 +10,9 @@ ascending in flight (2-25 km), 25 % descent-only at 1-30 km (SondeHub's
 ``burst_altitude = launch_altitude + 0.05``), 5 % floats each with its own stop time.
 ``wrk`` (Debian package ``wrk``) drives ``--connections`` connections for
 ``--duration`` seconds per server; reported: requests/s, p50/p99/max latency, errors
-(non-2xx, socket errors, timeouts), RSS of the server processes before and after.
+(non-2xx, socket errors, timeouts), the server's CPU time per request (all its processes
+and threads, from ``/proc``: steadier than requests/s under another load), RSS of the
+server processes before and after.
 Every server is started and warmed (``--warmup`` seconds of the same load) first, then
 measured in ``--rounds`` interleaved rounds (the shared machine's load drifts; each
 server meets it in every round); a server's row is its best round, the ratio to Tawhiri
@@ -119,6 +121,31 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def _tree(pid: int) -> set[int]:
+    """A process and all its descendants (from /proc)."""
+    kids = {pid}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[1]) in kids:
+            kids.add(int(stat.parent.name))
+    return kids
+
+
+def _cpu_s(pids: set[int]) -> float:
+    """CPU time [s] (user + system, all threads) used so far by the processes ``pids``."""
+    ticks = 0
+    for p in pids:
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        ticks += int(fields[11]) + int(fields[12])
+    return ticks / os.sysconf("SC_CLK_TCK")
 
 
 def _rss_kb(pid: int) -> int:
@@ -265,8 +292,13 @@ def start_server(
 def measure(srv: dict, args: Any, tmp: Path) -> dict:
     """One ``wrk`` run of ``--duration`` seconds against a started server."""
     load = os.getloadavg()[0]
+    pids = _tree(srv["proc"].pid)
+    cpu0 = _cpu_s(pids)
     res = run_wrk(srv["port"], tmp / "paths.txt", args.duration, args.connections, tmp)
-    return res | {"loadavg_1min_before": load}
+    # The server's CPU per request (all its processes and threads): steadier than the
+    # requests/s on a shared machine, where another load takes cores at random.
+    cpu_us = (_cpu_s(pids) - cpu0) * 1e6 / max(res["requests"], 1)
+    return res | {"loadavg_1min_before": load, "server_cpu_us_per_request": cpu_us}
 
 
 def bench_batch(port: int, args: Any) -> dict:
@@ -397,7 +429,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(
                     f"round {k + 1} {name:10s} {r['requests_per_s']:8.1f} req/s  p50 "
                     f"{r['p50_ms']:7.1f} ms  p99 {r['p99_ms']:7.1f} ms  max {r['max_ms']:7.1f} ms"
-                    f"  errors {r['errors']}  (load {r['loadavg_1min_before']:.1f})",
+                    f"  errors {r['errors']}  CPU {r['server_cpu_us_per_request']:6.0f} us/request"
+                    f"  (load {r['loadavg_1min_before']:.1f})",
                     flush=True,
                 )
         for name, srv in running.items():
@@ -409,6 +442,9 @@ def main(argv: list[str] | None = None) -> int:
                 "rss_after_mb": _rss_kb(srv["proc"].pid) / 1024,
                 "errors_all_rounds": sum(r["errors"] for r in res["rounds"]),
                 "max_ms_all_rounds": max(r["max_ms"] for r in res["rounds"]),
+                "server_cpu_us_per_request_min": min(
+                    r["server_cpu_us_per_request"] for r in res["rounds"]
+                ),
             }
             if name == "habjax":
                 res["batch"] = bench_batch(srv["port"], args)
@@ -421,6 +457,7 @@ def main(argv: list[str] | None = None) -> int:
             f"{name:10s} {r['requests_per_s']:8.1f} req/s (best of {args.rounds})  p50 "
             f"{r['p50_ms']:7.1f} ms  p99 {r['p99_ms']:7.1f} ms  max (all rounds) "
             f"{r['max_ms_all_rounds']:7.1f} ms  errors (all rounds) {r['errors_all_rounds']}  "
+            f"CPU (min) {r['server_cpu_us_per_request_min']:.0f} us/request  "
             f"RSS {r['rss_before_mb']:.0f} -> {r['rss_after_mb']:.0f} MB  "
             f"(start {r['start_s']:.1f} s)",
             flush=True,
