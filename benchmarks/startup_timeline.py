@@ -19,7 +19,10 @@ priming run first, in a temporary ``HABJAX_CACHE_DIR``), and marks ``time.perf_c
 * ``exe_load``: compiled programs read from ``<cache>/aot`` and deserialised;
 * ``run``: the flight program(s) running, and results to the host;
 * ``render``: the JSON (or PNG) text; ``write``: to stdout;
-* ``exit``: from the command's return to the parent seeing the process end.
+* ``exit``: from the command's return to the parent seeing the process end;
+* ``exe_load_other_threads``: the programs loaded by the ensemble's other threads (one
+  per further CPU device, :mod:`habjax.ensemble`), wall and that thread's CPU time;
+  they run during the main thread's ``kernel`` phase, so they are not added to it.
 
 The phases are measured in-process (the command's functions wrapped, the collector
 paused as ``habjax.cli.main`` does, nothing else changed); the child imports the
@@ -57,8 +60,9 @@ from bench_startup import GFS, LAUNCH, PHYSICS, provenance  # noqa: E402
 RESULTS = REPO / "benchmarks" / "results" / "startup_timeline.json"
 
 _CHILD = r"""
-import os, sys, time
+import os, sys, threading, time
 marks = [("interpreter", time.perf_counter(), time.process_time())]
+side = {}  # work on the ensemble's other threads: name -> [wall s, thread CPU s]
 def mark(name):
     marks.append((name, time.perf_counter(), time.process_time()))
 import habjax.startup
@@ -86,6 +90,14 @@ import habjax.io.formats as formats
 def wrap(owner, name, before, after):
     fn = getattr(owner, name)
     def wrapped(*a, **k):
+        if threading.current_thread() is not threading.main_thread():
+            t, c = time.perf_counter(), time.thread_time()
+            try:
+                return fn(*a, **k)
+            finally:  # not a phase of the main thread: its own total
+                w = side.setdefault(after + "_other_threads", [0.0, 0.0])
+                w[0] += time.perf_counter() - t
+                w[1] += time.thread_time() - c
         mark(before)
         try:
             return fn(*a, **k)
@@ -109,7 +121,7 @@ wrap(args_mod, "write_output", "render_gap", "write")
 status = cli._main(sys.argv[1:])
 mark("command_end")
 t0 = float(os.environ["HABJAX_TIMELINE_T0"])
-out = {"t0": t0, "marks": [(n, t - t0, c) for n, t, c in marks]}
+out = {"t0": t0, "marks": [(n, t - t0, c) for n, t, c in marks], "side": side}
 with open(os.environ["HABJAX_TIMELINE_OUT"], "w") as f:
     f.write(__import__("json").dumps(out))
 from habjax.startup import exit_process
@@ -166,7 +178,11 @@ def _timeline(cmd_args: list[str], cache: Path) -> dict[str, Any]:
     cpu = _children_cpu_s() - cpu0
     if proc.returncode != 0:
         raise RuntimeError(proc.stderr.decode()[-2000:])
-    return _phases(json.loads(out_path.read_text())["marks"], wall, cpu)
+    got = json.loads(out_path.read_text())
+    phases = _phases(got["marks"], wall, cpu)
+    for name, (w, c) in got.get("side", {}).items():  # inside the main thread's kernel phase
+        phases[name] = [w, c]
+    return phases
 
 
 def _importtime(cmd_args: list[str], cache: Path) -> dict[str, float]:
@@ -221,7 +237,7 @@ def main() -> None:
         imports = _importtime(cmd_args, cache)
     finally:
         shutil.rmtree(cache, ignore_errors=True)
-    names = list(runs[0])
+    names = list(dict.fromkeys(n for r in runs for n in r))
     table = {}
     for n in names:
         wall = [r.get(n, [0.0, 0.0])[0] for r in runs]

@@ -25,10 +25,22 @@ closure, an object of a class from outside habjax, jax, equinox and NumPy, whose
 the key would not cover) are compiled in-process only. Within a process a call costs one
 dictionary look-up more than ``filter_jit``. Files are written atomically; the directory
 keeps the :data:`MAX_ENTRIES` most recently used.
+
+Loading a kept program (deserialising and linking its machine code: ~0.2 s of CPU for
+the ensemble's chunk program) needs its key, and the key needs the flight's arguments,
+which the command builds only after importing the engine. :func:`prefetch` starts
+that work sooner: the ``habjax`` command names its command line (:func:`hint_tag`: the
+arguments without the launch's place and time), and a background thread loads the
+programs that the last process with that tag used (``<cache>/aot/hints/<tag>.json``,
+written by :func:`save_hint` once the command succeeded) while the main thread imports
+the engine and reads the winds; a program is taken from the prefetch only when the
+call's own key names it (a stale hint loads files no call asks for: some CPU on
+another core, nothing else). XLA releases the GIL while it loads.
 """
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
 import dataclasses
 import functools
@@ -37,12 +49,21 @@ import io
 import os
 import pickle
 import tempfile
+import threading
 import types
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
-__all__ = ["AotFunction", "MAX_ENTRIES", "aot_jit", "code_digest"]
+__all__ = [
+    "AotFunction",
+    "MAX_ENTRIES",
+    "aot_jit",
+    "code_digest",
+    "hint_tag",
+    "prefetch",
+    "save_hint",
+]
 
 #: Entries kept in ``<cache>/aot`` (each 0.1-2 MB); the least recently used go first.
 MAX_ENTRIES = 200
@@ -69,6 +90,25 @@ _KEYABLE = (
 
 #: jax flags that change a compiled program's numbers.
 _FLAGS = ("jax_enable_x64", "jax_default_prng_impl", "jax_threefry_partitionable")
+
+
+#: Kept programs being loaded ahead (:func:`prefetch`): file name -> its load.
+_prefetched: dict[str, concurrent.futures.Future[Any]] = {}
+#: The programs this process used (:func:`save_hint`): [file name, inputs, placement].
+_used: list[list[Any]] = []
+#: The hint's tag and what it held when read (None: no :func:`prefetch` this process).
+_hint: tuple[str, list[list[Any]]] | None = None
+
+#: Command-line flags whose values do not change a flight program's shape: dropped from
+#: the tag (:func:`hint_tag`), so a new launch time or place finds the same hint.
+_UNTAGGED = (
+    "--launch-latitude",
+    "--launch-longitude",
+    "--launch-altitude",
+    "--launch-datetime",
+    "--seed",
+    "--out",
+)
 
 
 class _NotKeyable(Exception):
@@ -221,7 +261,14 @@ class AotFunction:
         key = self._disk_key(leaves, dyn_def, static) if directory is not None else None
         path = directory / f"{key}.bin" if directory is not None and key else None
         if path is not None:
-            loaded = _load(path, len(leaves), _placement(leaves))
+            placement = _placement(leaves)
+            ahead = _prefetched.pop(path.name, None)
+            loaded = ahead.result() if ahead is not None else None
+            if loaded is None:
+                loaded = _load(path, len(leaves), placement)
+            else:
+                self.stats["prefetched"] = self.stats.get("prefetched", 0) + 1
+            _used.append([path.name, len(leaves), None if placement is None else list(placement)])
             if loaded is not None:
                 self.stats["loaded"] += 1
                 return loaded, path
@@ -320,6 +367,90 @@ def _store(path: Path, blob: bytes) -> None:
         os.replace(tmp, path)
         entries = sorted(path.parent.glob("*.bin"), key=lambda p: p.stat().st_mtime)
         for old in entries[:-MAX_ENTRIES]:
+            old.unlink(missing_ok=True)
+    except OSError:
+        with contextlib.suppress(OSError, UnboundLocalError):
+            os.unlink(tmp)
+
+
+def hint_tag(argv: list[str]) -> str:
+    """The tag of a command line for :func:`prefetch`: a digest of its arguments with
+    the values of :data:`_UNTAGGED` (the launch's place and time, the seed, the output
+    file) left out."""
+    kept: list[str] = []
+    skip = False
+    for a in argv:
+        if skip:
+            skip = False
+            continue
+        name = a.split("=", 1)[0]
+        if name in _UNTAGGED:
+            skip = "=" not in a
+            kept.append(name)
+            continue
+        kept.append(a)
+    return hashlib.blake2b("\0".join(kept).encode(), digest_size=12).hexdigest()
+
+
+def _hint_path(tag: str) -> Path | None:
+    from habjax.cache import aot_cache_dir
+
+    directory = aot_cache_dir()
+    return None if directory is None else directory / "hints" / f"{tag}.json"
+
+
+def prefetch(tag: str) -> int:
+    """Start loading, on a daemon thread, the kept programs the last successful process
+    with ``tag`` used (module docstring); returns how many. Call once jax's devices are
+    what the command will use (the backend starts here) and the cache is on."""
+    global _hint
+    import json
+
+    path = _hint_path(tag)
+    if path is None:
+        return 0
+    try:
+        entries = json.loads(path.read_text())
+        wanted = [(str(n), int(k), None if p is None else tuple(p)) for n, k, p in entries]
+    except (OSError, ValueError, TypeError):
+        wanted, entries = [], []
+    _hint = (tag, entries)
+    if not wanted:
+        return 0
+    jobs: list[tuple[concurrent.futures.Future[Any], str, int, tuple[int, ...] | None]]
+    jobs = [(concurrent.futures.Future(), *w) for w in wanted]
+    for fut, name, _, _ in jobs:
+        _prefetched[name] = fut
+
+    def load_all() -> None:
+        for fut, name, n_in, placement in jobs:  # every future gets a result
+            try:
+                fut.set_result(_load(path.parent.parent / name, n_in, placement))
+            except BaseException:  # None: the caller loads it itself
+                fut.set_result(None)
+
+    threading.Thread(target=load_all, name="habjax-aot-prefetch", daemon=True).start()
+    return len(wanted)
+
+
+def save_hint() -> None:
+    """After a successful command that called :func:`prefetch`: remember the programs
+    it used under its tag (atomically; only when they changed)."""
+    import json
+
+    if _hint is None or not _used or _used == _hint[1]:
+        return
+    path = _hint_path(_hint[0])
+    if path is None:
+        return
+    try:
+        path.parent.mkdir(mode=0o700, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
+        with os.fdopen(fd, "w") as f:
+            json.dump(_used, f)
+        os.replace(tmp, path)
+        hints = sorted(path.parent.glob("*.json"), key=lambda p: p.stat().st_mtime)
+        for old in hints[:-MAX_ENTRIES]:
             old.unlink(missing_ok=True)
     except OSError:
         with contextlib.suppress(OSError, UnboundLocalError):

@@ -104,9 +104,10 @@ def test_prediction_path_skips_plotting_server_and_scipy() -> None:
     assert not [m for m in ("matplotlib", "fastapi", "uvicorn", "scipy", "xarray") if m in mods]
 
 
-#: A child that runs ``habjax predict`` (``cli._main``, the command's own path) and
-#: reports every program jax lowered to MLIR (a compile, or a persistent-cache look-up:
-#: each needs the lowering first) and the modules imported by the end.
+#: A child that runs ``habjax predict`` (``cli._main`` as ``cli.main`` calls it: the
+#: kept programs loaded ahead, :func:`habjax.aot.prefetch`) and reports every program
+#: jax lowered to MLIR (a compile, or a persistent-cache look-up: each needs the
+#: lowering first), the modules imported by the end and the kept programs' counters.
 _WATCHED_PREDICT = (
     "import contextlib, io, json, sys\n"
     "from habjax.startup import import_jax; import_jax()\n"
@@ -117,9 +118,11 @@ _WATCHED_PREDICT = (
     " else None)\n"
     "import habjax.cli\n"
     "with contextlib.redirect_stdout(io.StringIO()) as out:\n"
-    "    rc = habjax.cli._main(sys.argv[1:])\n"
+    "    rc = habjax.cli._main(sys.argv[1:], prefetch=True)\n"
+    "from habjax import aot, ensemble, prediction\n"
     "print(json.dumps({'rc': rc, 'lowered': len(lowered), 'modules': sorted(sys.modules),"
-    " 'out': out.getvalue(), 'devices': len(jax.devices())}))"
+    " 'out': out.getvalue(), 'devices': len(jax.devices()), 'ahead': sorted(aot._prefetched),"
+    " 'kept': [prediction._simulate_jit.stats, ensemble._chunk_kept.stats]}))"
 )
 
 
@@ -179,6 +182,12 @@ def test_warm_predict_on_gfs_lowers_no_program_and_imports_no_plotting_or_io_sta
     assert got["out"].encode() == prime.stdout  # the same bytes
     assert got["devices"] == 2
     assert got["lowered"] == 0
+    # the prime run's hint: the nominal flight's and both devices' chunk programs were
+    # loaded ahead (a background thread, during the imports) and every one was used
+    nominal, chunks = got["kept"]
+    assert nominal == {"compiled": 0, "loaded": 1, "stored": 0, "prefetched": 1}
+    assert chunks == {"compiled": 0, "loaded": 2, "stored": 0, "prefetched": 2}
+    assert got["ahead"] == []
     assert not [m for m in NOT_ON_PREDICT if m in got["modules"]]
     _physics_setup_lowers_nothing_when_warm(args[args.index("--winds") + 1], env)
 

@@ -108,12 +108,15 @@ def main(argv: Sequence[str] | None = None) -> int:
         from habjax.startup import exit_process, pause_gc
 
         pause_gc()  # until the command's modules are imported (habjax.startup)
-        status = _main(sys.argv[1:])
+        status = _main(sys.argv[1:], prefetch=True)
         return exit_process(status)
     return _main(list(argv))
 
 
-def _main(argv: list[str]) -> int:
+def _main(argv: list[str], prefetch: bool = False) -> int:
+    """The command ``argv``; its exit status. ``prefetch``: load the kept programs its
+    command line used last time on a background thread while the engine is imported
+    (:func:`habjax.aot.prefetch`; ``main``'s process only)."""
     from habjax.startup import resume_gc
 
     if argv[:1] != ["predict"] or any(a.startswith("--from-telemetry") for a in argv):
@@ -147,6 +150,10 @@ def _main(argv: list[str]) -> int:
         from habjax.startup import import_jax
 
         import_jax()  # the fast import, before the checks (the flags' choices) load jax
+        if args.command == "predict" and getattr(args, "members", 0) > 1:
+            from habjax.startup import use_cpu_cores
+
+            use_cpu_cores(args.members)  # one CPU device per core for the chunks (ensemble)
     prog = f"habjax {args.command}"
     args.prog = prog
     try:
@@ -159,9 +166,17 @@ def _main(argv: list[str]) -> int:
             from habjax.cache import enable_compilation_cache
 
             enable_compilation_cache()
+        ahead = prefetch and args.command == "predict"
+        if ahead:
+            from habjax import aot
+
+            aot.prefetch(aot.hint_tag(argv))
         with warnings.catch_warnings():
             warnings.showwarning = _warning_printer(prog)
-            return int(args.func(args))
+            status = int(args.func(args))
+        if ahead and status == 0:
+            aot.save_hint()
+        return status
     except UsageError as exc:
         if debug:
             traceback.print_exc()

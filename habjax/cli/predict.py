@@ -35,16 +35,12 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from habjax.ensemble import chunk_size_for
     from habjax.io.formats import SUFFIX_FORMATS, render
     from habjax.prediction import predict, predict_ensemble
-    from habjax.startup import resume_gc, use_cpu_cores
+    from habjax.startup import resume_gc
     from habjax.winds.source import check_domain
 
     resume_gc()  # the engine is imported: the collector back on (habjax.startup)
-    if args.members > 1:  # one CPU device per core, for the chunks to share (ensemble)
-        chunk = args.chunk_size or chunk_size_for(args.members)
-        use_cpu_cores(-(-args.members // max(chunk, 1)))
 
     fmt = args.format
     if fmt is None:
