@@ -7,9 +7,10 @@ fly the physics profile with what the fit learned instead of catalogue defaults:
   ascent drag law with the fitted parameters, the median fill correction (on a neck-lift
   fill: the gas amount is the neck-lift amount times it), the median parachute CdA (the
   canopy's; per kilogram of payload times the payload for a file of that earlier
-  population) and its altitude slope, and the median of the
-  Weibull burst diameter (relative to the catalogue balloon's nominal burst diameter, or
-  the vehicle's absolute law for a balloon given by mass);
+  population) and its altitude slope, and the median of the burst law's normal part
+  (its family's: Weibull, log-normal or normal, :mod:`habjax.burst_law`; relative to
+  the catalogue balloon's nominal burst diameter, or the vehicle's absolute law for a
+  balloon given by mass);
 * an ensemble draws these quantities per member from the vehicle's distributions
   (:meth:`habjax.learned.VehiclePrior.draw`, applied by :func:`perturb_member`): the drag
   parameters from the fit's covariance, fill, CdA, slope and burst diameter from their

@@ -110,6 +110,19 @@ def test_members_draw_the_family_s_posterior_predictive(family: str, tmp_path: P
     assert float(mean) == pytest.approx(law.median(nominal * law.scale_ratio), rel=1e-9)
 
 
+def test_a_log_normal_vehicle_flies_its_median_burst() -> None:
+    """``predict --vehicle``'s nominal flight takes the log-normal part's median burst
+    diameter (the ratio's median times the catalogue balloon's nominal)."""
+    from habjax import balloon, learned_flight
+    from habjax.prediction import Flight
+
+    v = dataclasses.replace(_vehicle(), burst=_law("lognormal"))
+    flight = Flight(profile="physics", balloon="h1200", neck_lift_kg=2.6, payload_mass_kg=1.3)
+    got = learned_flight.nominal(v, flight, np.float64).flight.burst_diameter_m
+    d_nominal = balloon.balloon_spec("h1200").burst_diameter_m
+    assert got == pytest.approx(v.burst.scale_ratio * d_nominal, rel=1e-12)
+
+
 def test_burst_file_forms_and_errors() -> None:
     """Every family's JSON reads back equal; a Weibull file of before (no family
     selection) still loads as the Weibull; a wrong family names the field."""
