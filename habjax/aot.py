@@ -196,6 +196,7 @@ class AotFunction:
         self._memo: dict[Any, Any] = {}
         #: Counters (tests, benchmarks): compiled here, loaded from disk, stored.
         self.stats = {"compiled": 0, "loaded": 0, "stored": 0}
+        self._lock = threading.Lock()  # an ensemble's device threads count here too
         functools.update_wrapper(self, fn)
 
     def __call__(self, *args: Any, **kwargs: Any) -> Any:
@@ -233,6 +234,10 @@ class AotFunction:
             self._memo[local] = entry
         return self._unflatten(entry, entry[0](*leaves))
 
+    def _count(self, what: str) -> None:
+        with self._lock:
+            self.stats[what] = self.stats.get(what, 0) + 1
+
     @staticmethod
     def _unflatten(entry: tuple[Any, Any, Any], out: Any) -> Any:
         import equinox as eqx
@@ -267,15 +272,15 @@ class AotFunction:
             if loaded is None:
                 loaded = _load(path, len(leaves), placement)
             else:
-                self.stats["prefetched"] = self.stats.get("prefetched", 0) + 1
+                self._count("prefetched")
             _used.append([path.name, len(leaves), None if placement is None else list(placement)])
             if loaded is not None:
-                self.stats["loaded"] += 1
+                self._count("loaded")
                 return loaded, path
         entry, serialized = self._compile(leaves, dyn_def, static, key)
         if path is not None and serialized is not None:
             _store(path, serialized)
-            self.stats["stored"] += 1
+            self._count("stored")
         return entry, None
 
     def _disk_key(self, leaves: list[Any], dyn_def: Any, static: Any) -> str | None:
@@ -318,7 +323,7 @@ class AotFunction:
         if key is not None:
             flat.__name__ = flat.__qualname__ = f"habjax_aot_{key[:24]}"
         compiled = jax.jit(flat).lower(*leaves).compile()
-        self.stats["compiled"] += 1
+        self._count("compiled")
         entry = (compiled, box["def"], box["static"])
         if key is None:
             return entry, None
