@@ -25,9 +25,11 @@ priming run first, in a temporary ``HABJAX_CACHE_DIR``), and marks ``time.perf_c
   they run during the main thread's ``kernel`` phase, so they are not added to it.
 
 The phases are measured in-process (the command's functions wrapped, the collector
-paused as ``habjax.cli.main`` does, nothing else changed); the child imports the
-engine before parsing, where the CLI imports it while parsing, so the order differs,
-not the work. Each phase is reported as its minimum and
+paused and the CPU devices asked for as ``habjax.cli.main`` does, nothing else
+changed); the child imports the engine before parsing, where the CLI imports it while
+parsing, so the order differs, not the work, except that the kept programs' prefetch
+(:func:`habjax.aot.prefetch`) starts after the engine's imports here, so it overlaps
+less than in ``habjax predict``. Each phase is reported as its minimum and
 median over the repeats, wall time and CPU time (every thread: ``time.process_time``
 in the child, ``getrusage`` of the whole child for the total; on these shared 2-core
 machines the CPU time moves much less with the load than the wall time), with the whole
@@ -74,8 +76,10 @@ import numpy
 mark("import_numpy")
 import ml_dtypes
 mark("import_ml_dtypes")
-from habjax.startup import import_jax
+from habjax.startup import import_jax, use_cpu_cores
 import_jax()
+if "--members" in sys.argv:  # as habjax.cli._main does, before the backend starts
+    use_cpu_cores(int(sys.argv[sys.argv.index("--members") + 1]))
 mark("import_jax")
 import equinox
 mark("import_equinox")
@@ -118,7 +122,7 @@ wrap(prediction, "summarise_ensemble", "kernel", "summary")
 wrap(prediction, "dispersion", "summary", "dispersion")
 wrap(terrain_flight, "water_probability", "summary", "water")
 wrap(args_mod, "write_output", "render_gap", "write")
-status = cli._main(sys.argv[1:])
+status = cli._main(sys.argv[1:], prefetch=True)  # as habjax.cli.main calls it
 mark("command_end")
 t0 = float(os.environ["HABJAX_TIMELINE_T0"])
 out = {"t0": t0, "marks": [(n, t - t0, c) for n, t, c in marks], "side": side}
