@@ -30,7 +30,7 @@ Loading a kept program (deserialising and linking its machine code: ~0.2 s of CP
 the ensemble's chunk program) needs its key, and the key needs the flight's arguments,
 which the command builds only after importing the engine. :func:`prefetch` starts
 that work sooner: the ``habjax`` command names its command line (:func:`hint_tag`: the
-arguments without the launch's place and time), and background threads (one per core) load the
+arguments without the launch's place and time), and a background thread loads the
 programs that the last process with that tag used (``<cache>/aot/hints/<tag>.json``,
 written by :func:`save_hint` once the command succeeded) while the main thread imports
 the engine and reads the winds; a program is taken from the prefetch only when the
@@ -427,26 +427,14 @@ def prefetch(tag: str) -> int:
     for fut, name, _, _ in jobs:
         _prefetched[name] = fut
 
-    todo = list(jobs)
-    take = threading.Lock()
-
     def load_all() -> None:
-        while True:
-            with take:
-                if not todo:
-                    return
-                fut, name, n_in, placement = todo.pop(0)
-            try:  # every future gets a result
+        for fut, name, n_in, placement in jobs:  # every future gets a result
+            try:
                 fut.set_result(_load(path.parent.parent / name, n_in, placement))
             except BaseException:  # None: the caller loads it itself
                 fut.set_result(None)
 
-    try:
-        cores = len(os.sched_getaffinity(0))
-    except (AttributeError, OSError):
-        cores = os.cpu_count() or 1
-    for i in range(max(1, min(cores, len(jobs)))):  # loads run in parallel (no GIL held)
-        threading.Thread(target=load_all, name=f"habjax-aot-prefetch-{i}", daemon=True).start()
+    threading.Thread(target=load_all, name="habjax-aot-prefetch", daemon=True).start()
     return len(wanted)
 
 
