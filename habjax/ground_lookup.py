@@ -1,55 +1,48 @@
-"""The ground only matters near the ground: look it up only for members that can land.
+"""The ground only matters near the ground: look it up only where a member can land.
 
 A ground function (a :class:`habjax.terrain.Terrain` DEM chain) costs one bilinear
-lookup (four corner gathers) per grid of the chain, member and step. A member can only
-land in a step that it ends in descent at or below the highest ground around it, so
-under ``vmap`` the step's lookup (:func:`ground_when_near`) runs in three tiers, each a
-``lax.cond`` on one chunk-level value:
+lookup (four corner gathers) per grid of the chain, member and step, and inside the
+step far more than that: XLA:CPU makes each corner gather its own kernel and copies
+the arithmetic that computed its point (the step's geodesy) into each of them. A
+member can only land in a step that it ends in descent at or below the highest ground
+around it, so the engine's early-exit loop (:func:`habjax.integrate.simulate`) flies a
+constant-rate flight on a terrain in two passes:
 
-1. Far above: no member in descent ends its step at or below the chain's highest height
-   anywhere (:attr:`GroundBound.top_m`): nothing else runs.
-2. Near: the bound is tightened to the box the chunk's descending members are in (the
-   highest block of each grid of the chain that meets the box, from block maxima
-   computed once per flight: :func:`ground_bound`); members above it need no ground.
-3. The lookup runs for the chunk only while some member is at or below that bound.
+1. No lookup and no landing logic: the flat ground's step. Once per block of 16 steps
+   a :class:`HoldBox` is made from the flying members' box (widened by what a member
+   can travel in the block at :data:`REACH_SPEED_M_S`) and the chain's block maxima
+   (:func:`ground_bound`, once per flight). A member in descent whose next step could
+   end at or below the box's highest ground (its altitude minus ``dt`` times its
+   descent rate bounded by the rate :data:`HOLD_ABOVE_M` higher up), or that has left
+   the box, waits (phase ``HELD``), decided on each step's new state and carried in
+   its phase, so the step's freeze mask stays the plain one.
+2. The waiting members, all near their ground at once, fly on with a lookup at every
+   step in 4-step blocks (one block lands 99.5 % of ``bench_terrain.py``'s members).
 
-A member above the bound gets the bound as its ground, which is below it whenever it is
-in descent: the landing test (``alt1 <= ground1``) is false either way, so landings are
-bit-identical to a lookup at every step.
+Each member's steps are the same arithmetic as with a lookup at every step (a step that
+cannot reach the ground cannot land), so landings are bit-identical to the one-pass
+loop. Other vehicles (physics, float) and the fixed-length loops (trajectories, fits)
+keep one pass with the step's lookup in three tiers (:func:`ground_when_near`), each a
+``lax.cond`` on one chunk-level value: far above the chain's highest height nothing
+runs; near, the bound is tightened to the descending members' box; the lookup runs
+for the chunk only while some member is at or below that bound (a member above it gets
+the bound as its ground: the landing test is false either way).
 
-Measured 2026-12-16 (20:18-20:27 UTC, load 5-7; ``bench_terrain.py``'s flight, 10^4
-members in one chunk, dt 60 s; CPU-time mins of 7 interleaved rounds against the
-flat ground, throwaway probes that patch one part out):
+The landing step is then located by :func:`settle_landing` (8 Illinois steps along the
+step's line, each a DEM-chain lookup), in a rolled loop: unrolled, each iteration's
+corner gathers recomputed every earlier iteration's arithmetic (3.6 us a member, 0.35
+of the flat chunk; rolled 0.6 us).
 
-* All of it: 1.25-1.32x CPU (``bench_terrain.py``'s wall-time mins: 1.115x).
-* The landing search (:func:`habjax.integrate.settle_landing`, 8 Illinois steps, each
-  a DEM-chain lookup of the whole chunk): those loaded probes read 0.17-0.20 of the
-  flat chunk; re-measured on the idle machine (21:30 UTC, load 0.5-1.2, 9 interleaved
-  rounds, wall/CPU mins) it is 0.05 / 0.04 (terrain 1.255x / 1.287x the flat chunk,
-  with no landing search 1.204x / 1.238x, with 0 Illinois steps 1.194x / 1.240x): the
-  bulk is inside the loop. 6 steps instead of 8 move landings by up to 12 m (p99 1 m).
-* The tiers' conds, with a 2x2 constant ground behind them (lookups only at the
-  landing): 1.11x CPU (1.04x wall); in ascent alone, where only the far tier's cond
-  runs, 1.07x CPU. Running the blocks in which no member is in descent without the
-  conds (a chunk-level cond per block, the block redone on the terrain if a member
-  fell below the bound in it) was bitwise and gave nothing measurable (1.25x against
-  1.23x; 2 of the chunk's 6 blocks): left out.
-* The near tier's lookups of the whole chunk (the steps in which any member is near
-  its ground), and the compaction tail of :func:`habjax.integrate.simulate_batch`
-  (its blocks run these tiered steps too, on N/8 members): the rest. A lookup at
-  every step instead of the tiers: 2.2x.
-* :class:`GroundBound`: one pass over the grids' nodes per chunk (150 k here, against
-  7x10^5 member-steps); not measured apart.
-
-A DEM-chain lookup is four corner gathers per grid (``habjax.terrain.grid``): 10-16 ns
-per point at 10^4 points, against 30-48 ns for the former 2x2-block gather. A gather of
-only the members that need the lookup (``jnp.nonzero``) ran 0.7x the whole chunk's
-lookup in isolation, too little to keep. Inside one member's program (no ``vmap``) the
-conds are the member's own.
+Measured 2026-12-16 (``bench_terrain.py``'s flight, 10^4 members in one chunk, dt
+60 s, interleaved in one process against the session-start tree, load 3.3-3.5): the
+terrain chunk 1.09x the flat one (wall; CPU 1.08-1.18x) against 1.22-1.24x for the
+tiered one-pass loop with the unrolled search. What was tried and dropped is in
+``benchmarks/HISTORY.md`` (issue 10).
 """
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import equinox as eqx
@@ -59,7 +52,20 @@ import numpy as np
 from jax import Array, lax
 from jax.custom_batching import custom_vmap
 
-__all__ = ["GroundBound", "ground_bound", "ground_bound_m", "ground_when_near"]
+from habjax import stages
+from habjax.geodesy import wrap_lon
+from habjax.state import LANDED, Config, Env, Events, Params, State
+from habjax.vehicle import FloatRates
+
+__all__ = [
+    "GroundBound",
+    "HoldBox",
+    "ground_bound",
+    "ground_bound_m",
+    "ground_when_near",
+    "hold_box",
+    "settle_landing",
+]
 
 _BLOCKS = 32  # block maxima per axis and grid (at most _BLOCKS^2 values each)
 
@@ -219,3 +225,158 @@ def ground_when_near(
         return tiers(bnd, dsc, alt, lat, lon, look).astype(lat.dtype), True
 
     return f(desc, alt1_m, lat_deg, lon_deg, *leaves, *b_leaves)
+
+
+# --- the first pass's box ------------------------------------------------------------------
+
+#: Horizontal speed [m/s] that the box of a block of steps allows for (jet-stream winds
+#: reach ~100 m/s): a member that goes further is held anyway, so this bounds nothing
+#: but the box's size.
+REACH_SPEED_M_S = 200.0
+_M_PER_DEG = 111_320.0
+
+
+class HoldBox(eqx.Module):
+    """The first pass's ground for one block of constant-rate steps: ``top_m`` [m], the
+    highest ground in the box ``lat_lo..lat_hi``, ``lon_lo..lon_hi`` [deg] (longitudes
+    unwrapped from ``lon_lo``) around the flying members, widened by the distance a
+    member can go in the block and one step more; ``rate_factor`` [-] bounds the descent
+    factor ``sqrt(rho0 / rho)`` up to :data:`HOLD_ABOVE_M` above ``top_m``.
+
+    A member in descent is held at a step's start (:func:`habjax.integrate.step`) when
+    the step could end at or below ``top_m`` (its start minus ``dt`` times its sea-level
+    rate times ``rate_factor``: the rate only slows as it descends), or when it starts
+    outside the box; any other step cannot reach the ground. The test reads only the
+    step's start: one that read the step's end made XLA copy the descent's arithmetic
+    into each of the state's outputs (1.5x the flat step)."""
+
+    top_m: Array
+    lat_lo: Array
+    lat_hi: Array
+    lon_lo: Array
+    lon_hi: Array
+    rate_factor: Array
+
+    def holds(self, alt_m: Array, drop_m: Array, lat_deg: Array, lon_deg: Array) -> Array:
+        """A step from ``alt_m`` [m], ``lat_deg``, ``lon_deg`` [deg] (longitude in
+        -360..360, unwrapped) that descends at most ``drop_m`` [m] needs the ground."""
+        east = lon_deg - self.lon_lo  # -540..540 (lon_lo in -180..180): selects, not fmod
+        east = jnp.where(east < 0.0, east + 360.0, east)
+        east = jnp.where(east < 0.0, east + 360.0, jnp.where(east >= 360.0, east - 360.0, east))
+        out = (lat_deg < self.lat_lo) | (lat_deg > self.lat_hi) | (east > self.lon_hi - self.lon_lo)
+        return (alt_m - drop_m <= self.top_m) | (drop_m > HOLD_ABOVE_M) | out
+
+
+#: How far above the box's highest ground [m] :attr:`HoldBox.rate_factor` holds.
+HOLD_ABOVE_M = 3000.0
+
+
+def hold_box(
+    bound: GroundBound,
+    flying: Array,
+    lat_deg: Array,
+    lon_deg: Array,
+    reach_m: float,
+    factor: Callable[[Array], Array],
+) -> HoldBox:
+    """The :class:`HoldBox` of a block of steps: the box of the ``flying`` members'
+    points ``lat_deg``, ``lon_deg`` [deg] (arrays over the members); a start outside it
+    widened by ``reach_m`` [m] (the block at :data:`REACH_SPEED_M_S`) is held, and its
+    ``top_m`` covers one ``reach_m`` more. A box wider than 180 deg of longitude (a
+    chunk across the antimeridian, too) or reaching a pole spans every longitude.
+    ``factor(alt_m)``: the descent factor at an altitude. Once per block, not per step."""
+    dtype = lat_deg.dtype
+    big = jnp.asarray(jnp.inf, dtype)
+    dlat = reach_m / _M_PER_DEG
+    s = jnp.min(jnp.where(flying, lat_deg, big)) - dlat
+    n = jnp.max(jnp.where(flying, lat_deg, -big)) + dlat
+    cos_max = jnp.cos(jnp.deg2rad(jnp.clip(jnp.maximum(jnp.abs(s), jnp.abs(n)) + dlat, 0.0, 90.0)))
+    dlon = dlat / jnp.maximum(cos_max, 1e-3)
+    w = jnp.min(jnp.where(flying, lon_deg, big)) - dlon
+    e = jnp.max(jnp.where(flying, lon_deg, -big)) + dlon
+    globe = (e - w + 2.0 * dlon >= 180.0) | (s - dlat <= -90.0) | (n + dlat >= 90.0)
+    globe = globe | ~jnp.any(flying)
+    w0 = jnp.mod(w + 180.0, 360.0) - 180.0  # the west edge in -180..180, the east after it
+    e, w = jnp.where(globe, 540.0, w0 + (e - w)), jnp.where(globe, -180.0, w0)
+    top = bound.in_box(s - dlat, n + dlat, w - dlon, e + dlon).astype(dtype) + 1.0  # rounding
+    rate = jnp.asarray(factor(top + HOLD_ABOVE_M), dtype)
+    return HoldBox(top, s, n, w, e, rate)
+
+
+# --- the landing on a ground function ------------------------------------------------------
+
+LAND_ITERATIONS = 8  # Illinois steps that locate a landing on a ground function
+
+
+def settle_landing(state: State, params: Params, env: Env, cfg: Config) -> State:
+    """Locate the landing of a member that stopped below a ground function.
+
+    The landing step moved along a straight line from the event point ``p0`` (the step's
+    start, kept in ``events``) to the state ``p1`` (below the ground); the landing is the
+    root of ``h(f) = alt(f) - ground(lat(f), lon(f))`` on [0, 1]. A linear crossing
+    would assume the ground varies linearly along the step, which in hills misses by
+    tens of metres on a 60 s step (600 m of drift); :data:`LAND_ITERATIONS` Illinois
+    (regula falsi) steps bracket the root to well under a metre, and the landing altitude
+    is the ground at the final point itself, so the landing lies on the terrain. Runs
+    once per member, after the loop. Without a ground function it returns ``state``.
+    """
+    if env.ground_fn is None or isinstance(params.vehicle, FloatRates):
+        return state
+    ev = state.events
+    landed = (state.phase == LANDED) & ~jnp.isnan(ev.land_t_s)
+    lat0 = jnp.where(landed, ev.land_lat_deg, state.lat_deg)
+    lon0 = jnp.where(landed, ev.land_lon_deg, state.lon_deg)
+    alt0 = jnp.where(landed, ev.land_alt_m, state.alt_m)
+    t0 = jnp.where(landed, ev.land_t_s, state.t_s)
+    dlat = state.lat_deg - lat0
+    dlon = wrap_lon(state.lon_deg - lon0)
+    dz = state.alt_m - alt0
+    ground = lambda f: env.ground(
+        params, jnp.clip(lat0 + f * dlat, -90.0, 90.0), wrap_lon(lon0 + f * dlon)
+    )
+    fa, fb = jnp.zeros_like(alt0), jnp.ones_like(alt0)
+    ha, hb = alt0 - ground(fa), alt0 + dz - ground(fb)
+    f = stages.fraction(ha, ha - hb)
+
+    def illinois(_: Array, c: tuple[Array, ...]) -> tuple[Array, ...]:
+        fa, ha, fb, hb, f = c
+        hf = alt0 + f * dz - ground(f)
+        above = hf > 0.0  # the root lies in [f, fb], else in [fa, f]
+        # Illinois: halve the value kept at the end point that stays, so it cannot stall.
+        fa, ha, fb, hb = (
+            jnp.where(above, f, fa),
+            jnp.where(above, hf, 0.5 * ha),
+            jnp.where(above, fb, f),
+            jnp.where(above, 0.5 * hb, hf),
+        )
+        return fa, ha, fb, hb, fa + (fb - fa) * stages.fraction(ha, ha - hb)
+
+    # A rolled loop: unrolled, each lookup's corner gathers (own kernels on XLA:CPU)
+    # recomputed every earlier iteration's arithmetic (3.6 us a member, 0.35 of the flat
+    # chunk); the loop's carry is materialised once per iteration.
+    f = lax.fori_loop(0, LAND_ITERATIONS, illinois, (fa, ha, fb, hb, f))[4]
+    lat = jnp.clip(lat0 + f * dlat, -90.0, 90.0)
+    lon = wrap_lon(lon0 + f * dlon)
+    dtype = state.alt_m.dtype
+    point = (t0 + f * (state.t_s - t0), lat, lon, env.ground(params, lat, lon))
+    old = (ev.land_t_s, ev.land_lat_deg, ev.land_lon_deg, ev.land_alt_m)
+    t, la, lo, al = (jnp.where(landed, p, o).astype(dtype) for p, o in zip(point, old, strict=True))
+    ev = Events(ev.burst_t_s, ev.burst_lat_deg, ev.burst_lon_deg, ev.burst_alt_m, t, la, lo, al)
+    return State(
+        t_s=jnp.where(landed, t, state.t_s),
+        lat0_deg=state.lat0_deg,
+        lon0_deg=state.lon0_deg,
+        dlat_deg=jnp.where(landed, la - state.lat0_deg, state.dlat_deg).astype(dtype),
+        dlon_deg=jnp.where(landed, wrap_lon(lo - state.lon0_deg), state.dlon_deg).astype(dtype),
+        alt_m=jnp.where(landed, al, state.alt_m),
+        pos_comp=state.pos_comp,
+        vel_m_s=state.vel_m_s,
+        air_m_s=state.air_m_s,
+        gust_m_s=state.gust_m_s,
+        wind_err_m_s=state.wind_err_m_s,
+        phase=state.phase,
+        step=state.step,
+        max_alt_m=state.max_alt_m,
+        left_domain=state.left_domain,
+        events=ev,
+    )

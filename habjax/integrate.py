@@ -36,6 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
+from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -44,7 +45,13 @@ from jax import Array, lax
 from habjax import balloon as bmod
 from habjax import stages, turbulence
 from habjax.geodesy import enu_to_dlatlon_deg, fold_pole, wrap_lon
-from habjax.ground_lookup import ground_bound, ground_when_near
+from habjax.ground_lookup import (
+    REACH_SPEED_M_S,
+    ground_bound,
+    ground_when_near,
+    hold_box,
+    settle_landing,
+)
 from habjax.motion import (
     RHO_SEA_LEVEL_KG_M3,
     SUBSTEP_S,
@@ -58,6 +65,7 @@ from habjax.motion import (
 from habjax.state import (
     ASCENT,
     DESCENT,
+    HELD,
     LANDED,
     STRATOSPHERE_ALT_M,
     Config,
@@ -68,7 +76,7 @@ from habjax.state import (
     State,
 )
 from habjax.step_noise import step_normals
-from habjax.vehicle import FloatRates, FreeBalloon
+from habjax.vehicle import FloatRates, FreeBalloon, Rates
 
 __all__ = [
     "R_UNIVERSAL_J_MOL_K",
@@ -240,15 +248,18 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     # (:func:`settle_landing`): one ground lookup per step.
     lat1 = jnp.clip(state.lat_deg + dlat, -90.0, 90.0)
     lon1 = wrap_lon(state.lon_deg + dlon)
-    active = (phase != LANDED) & (state.t_s < params.max_flight_time_s)
-    if env.ground_fn is not None and env.ground_bound is not None:
+    active = (phase < LANDED) & (state.t_s < params.max_flight_time_s)  # not HELD either
+    hold = env.hold_bound is not None
+    if hold:  # the first pass on a terrain (simulate): nobody lands, some wait (_hold)
+        ground1 = jnp.full_like(alt1, -1e6)
+    elif env.ground_fn is not None and env.ground_bound is not None:
         # Only a member in descent whose step ends at or below the ground's bound around
         # it can land: only those are looked up (habjax.ground_lookup).
         desc = active & (phase == DESCENT)
         ground1 = ground_when_near(env.ground_fn, env.ground_bound, desc, alt1, lat1, lon1)
     else:
         ground1 = env.ground(params, lat1, lon1)
-    deferred = env.ground_fn is not None
+    deferred = env.ground_fn is not None and not hold
     end = stages.StepEnd(
         params, state.t_s, t1, state.alt_m, alt1, disp[2], ground1, d0, d1, deferred
     )
@@ -313,7 +324,22 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
         events=ev,
     )
     # The flight-time bound ends every stage (``active``): the member is frozen from then on.
-    return jax.tree.map(lambda old, nw: jnp.where(active, nw, old), state, new)
+    out = jax.tree.map(lambda old, nw: jnp.where(active, nw, old), state, new)
+    return _hold(out, params, env, cfg) if hold else out
+
+
+def _hold(s: State, params: Params, env: Env, cfg: Config) -> State:
+    """The first pass on a terrain: a member in descent whose next step could end at or
+    below the highest ground of the block's box, or that is outside the box, waits for
+    the second pass (phase HELD; :func:`_passes`). Decided on the step's new state and
+    carried in its phase, so the next step's freeze mask stays the plain ``active``:
+    a hold mask in the state's ~25 selects made XLA copy its arithmetic into each of
+    them (1.5x the flat step)."""
+    box = env.hold_bound
+    drop = cfg.dt_s * params.vehicle.descent_rate_sl_m_s * box.rate_factor  # type: ignore[union-attr]
+    # The longitude unwrapped: wrap_lon is a scalar fmod.
+    wait = box.holds(s.alt_m, drop, s.lat_deg, s.lon0_deg + s.dlon_deg)
+    return dataclasses.replace(s, phase=jnp.where((s.phase == DESCENT) & wait, HELD, s.phase))
 
 
 # --- the loop ------------------------------------------------------------------------------
@@ -351,76 +377,6 @@ def _result(state: State, params: Params, trajectory: dict[str, Array] | None) -
         left_domain=state.left_domain,
         burst_failed=burst_failed,
         trajectory=trajectory,
-    )
-
-
-LAND_ITERATIONS = 8  # Illinois steps that locate a landing on a ground function
-
-
-def settle_landing(state: State, params: Params, env: Env, cfg: Config) -> State:
-    """Locate the landing of a member that stopped below a ground function.
-
-    The landing step moved along a straight line from the event point ``p0`` (the step's
-    start, kept in ``events``) to the state ``p1`` (below the ground); the landing is the
-    root of ``h(f) = alt(f) - ground(lat(f), lon(f))`` on [0, 1]. A linear crossing
-    would assume the ground varies linearly along the step, which in hills misses by
-    tens of metres on a 60 s step (600 m of drift); :data:`LAND_ITERATIONS` Illinois
-    (regula falsi) steps bracket the root to well under a metre, and the landing altitude
-    is the ground at the final point itself, so the landing lies on the terrain. Runs
-    once per member, after the loop. Without a ground function it returns ``state``.
-    """
-    if env.ground_fn is None or isinstance(params.vehicle, FloatRates):
-        return state
-    ev = state.events
-    landed = (state.phase == LANDED) & ~jnp.isnan(ev.land_t_s)
-    lat0 = jnp.where(landed, ev.land_lat_deg, state.lat_deg)
-    lon0 = jnp.where(landed, ev.land_lon_deg, state.lon_deg)
-    alt0 = jnp.where(landed, ev.land_alt_m, state.alt_m)
-    t0 = jnp.where(landed, ev.land_t_s, state.t_s)
-    dlat = state.lat_deg - lat0
-    dlon = wrap_lon(state.lon_deg - lon0)
-    dz = state.alt_m - alt0
-    ground = lambda f: env.ground(
-        params, jnp.clip(lat0 + f * dlat, -90.0, 90.0), wrap_lon(lon0 + f * dlon)
-    )
-    fa, fb = jnp.zeros_like(alt0), jnp.ones_like(alt0)
-    ha, hb = alt0 - ground(fa), alt0 + dz - ground(fb)
-    f = stages.fraction(ha, ha - hb)
-    for _ in range(LAND_ITERATIONS):
-        hf = alt0 + f * dz - ground(f)
-        above = hf > 0.0  # the root lies in [f, fb], else in [fa, f]
-        # Illinois: halve the value kept at the end point that stays, so it cannot stall.
-        fa, ha, fb, hb = (
-            jnp.where(above, f, fa),
-            jnp.where(above, hf, 0.5 * ha),
-            jnp.where(above, fb, f),
-            jnp.where(above, 0.5 * hb, hf),
-        )
-        f = fa + (fb - fa) * stages.fraction(ha, ha - hb)
-    lat = jnp.clip(lat0 + f * dlat, -90.0, 90.0)
-    lon = wrap_lon(lon0 + f * dlon)
-    dtype = state.alt_m.dtype
-    point = (t0 + f * (state.t_s - t0), lat, lon, env.ground(params, lat, lon))
-    old = (ev.land_t_s, ev.land_lat_deg, ev.land_lon_deg, ev.land_alt_m)
-    t, la, lo, al = (jnp.where(landed, p, o).astype(dtype) for p, o in zip(point, old, strict=True))
-    ev = Events(ev.burst_t_s, ev.burst_lat_deg, ev.burst_lon_deg, ev.burst_alt_m, t, la, lo, al)
-    return State(
-        t_s=jnp.where(landed, t, state.t_s),
-        lat0_deg=state.lat0_deg,
-        lon0_deg=state.lon0_deg,
-        dlat_deg=jnp.where(landed, la - state.lat0_deg, state.dlat_deg).astype(dtype),
-        dlon_deg=jnp.where(landed, wrap_lon(lo - state.lon0_deg), state.dlon_deg).astype(dtype),
-        alt_m=jnp.where(landed, al, state.alt_m),
-        pos_comp=state.pos_comp,
-        vel_m_s=state.vel_m_s,
-        air_m_s=state.air_m_s,
-        gust_m_s=state.gust_m_s,
-        wind_err_m_s=state.wind_err_m_s,
-        phase=state.phase,
-        step=state.step,
-        max_alt_m=state.max_alt_m,
-        left_domain=state.left_domain,
-        events=ev,
     )
 
 
@@ -470,11 +426,57 @@ def _with_ground_bound(env: Env) -> Env:
     return env
 
 
-def _block(s: State, params: Params, env: Env, cfg: Config) -> State:
-    """One block of :data:`_BLOCK_STEPS` steps of one member: the body of the
-    early-exit loops of both :func:`simulate` and :func:`simulate_batch`."""
+def _block(s: State, params: Params, env: Env, cfg: Config, n: int = _BLOCK_STEPS) -> State:
+    """One block of ``n`` steps of one member: the body of the early-exit loops of both
+    :func:`simulate` and :func:`simulate_batch`."""
     one = lambda x, _: (step(x, params, env, cfg), None)
-    return lax.scan(one, s, None, length=_BLOCK_STEPS)[0]
+    return lax.scan(one, s, None, length=n)[0]
+
+
+#: Steps per block of the second pass on a terrain (members from their bound to the ground).
+_SECOND_PASS_STEPS = 4
+
+
+Pass = tuple[Callable[[Array, Array, Array], Env], int, int]
+
+
+def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
+    """The early-exit loop's passes: ``(env of a block, steps per block, blocks at most)``
+    each; the env is made from the block's flying mask and points (lat, lon) [deg].
+
+    On a :class:`~habjax.terrain.Terrain` chain and a constant-rate vehicle, two. The
+    first looks no ground up: a member in descent whose step could end at or below the
+    highest ground of its block's :class:`~habjax.ground_lookup.HoldBox` waits, phase
+    ``HELD``, at that step's start. The second flies the waiting members on with a lookup at every
+    step, in short blocks, since they are all near their ground at once. Each member's
+    steps are the same arithmetic as one pass with a lookup at every step (a member
+    above the bound cannot land), so landings are bit-identical, and the long part of
+    the flight has no lookup and no landing logic: the flat ground's step. Otherwise one
+    pass, the ground's bounds (if any) cutting the lookups."""
+    n_blocks = -(-cfg.n_steps // _BLOCK_STEPS)
+    env = _with_ground_bound(env)
+    bound = env.ground_bound
+    if bound is None or not isinstance(vehicle, Rates):
+        return [(lambda *_: env, _BLOCK_STEPS, n_blocks)]
+    reach_m = _BLOCK_STEPS * max(cfg.dt_s, cfg.ascent_dt_s or 0.0) * REACH_SPEED_M_S
+    plain = dataclasses.replace(env, ground_bound=None)
+    factor = lambda alt: descent_rate(jnp.ones((), alt.dtype), alt, cfg.density_model)
+
+    def first(flying: Array, lat: Array, lon: Array) -> Env:
+        box = hold_box(bound, flying, lat, lon, reach_m, factor)
+        return dataclasses.replace(plain, hold_bound=box)
+
+    return [(first, _BLOCK_STEPS, n_blocks), (lambda *_: plain, _SECOND_PASS_STEPS, cfg.n_steps)]
+
+
+def _start_block(s: State, params: Params, env: Env, cfg: Config) -> State:
+    """A block's start in the first pass: its box may be new, so holds are re-decided."""
+    return _hold(s, params, env, cfg) if env.hold_bound is not None else s
+
+
+def _release(s: State) -> State:
+    """The held members back in descent, for the second pass."""
+    return dataclasses.replace(s, phase=jnp.where(s.phase == HELD, DESCENT, s.phase))
 
 
 def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None) -> FlightResult:
@@ -484,9 +486,10 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
     any state. Without a trajectory (and with ``cfg.early_exit``) the loop is a
     ``lax.while_loop`` over blocks of steps that ends when the member has ended or
     passed ``params.max_flight_time_s`` (under ``vmap``: when every member has), so the
-    bound is a runtime value; otherwise it is a fixed-length nested ``lax.scan`` of
-    ``cfg.n_steps`` (reverse-mode differentiable) that keeps every ``save_every``-th
-    state, so memory is N x (n_steps / save_every).
+    bound is a runtime value (on a terrain in two passes: :func:`_passes`); otherwise it
+    is a fixed-length nested ``lax.scan`` of ``cfg.n_steps`` (reverse-mode
+    differentiable) that keeps every ``save_every``-th state, so memory is
+    N x (n_steps / save_every).
     """
     if state0 is None:
         state0 = initial_state(params, env, cfg)
@@ -496,11 +499,12 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
         return step(s, params, env, cfg), None
 
     if cfg.save_every > 0 or not cfg.early_exit:
+        env = _with_ground_bound(env)
         k = max(cfg.save_every, 1)
         n_blocks = -(-n_steps // k)
 
         def block(s: State, _: None) -> tuple[State, dict[str, Array]]:
-            s, _ = lax.scan(one, s, None, length=k)
+            s, _ = lax.scan(lambda x, _: (step(x, params, env, cfg), None), s, None, length=k)
             return s, _snapshot(s)
 
         final, traj = lax.scan(block, state0, None, length=n_blocks)
@@ -510,18 +514,16 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
         traj = jax.tree.map(lambda a, b: jnp.concatenate([a[None], b]), first, traj)
         return _result(settle_landing(final, params, env, cfg), params, traj)
 
-    n_blocks = -(-n_steps // _BLOCK_STEPS)
-    env = _with_ground_bound(env)
+    final = state0
+    flying = lambda s: (s.phase < LANDED) & (s.t_s < params.max_flight_time_s)
+    for make, k, nb in _passes(env, cfg, params.vehicle):
+        cond = lambda c, nb=nb: (c[1] < nb) & flying(c[0])
 
-    def cond(carry: tuple[State, Array]) -> Array:
-        s, b = carry
-        return (b < n_blocks) & (s.phase != LANDED) & (s.t_s < params.max_flight_time_s)
+        def body(c: tuple[State, Array], make: Any = make, k: int = k) -> tuple[State, Array]:
+            e = make(flying(c[0]), c[0].lat_deg, c[0].lon_deg)
+            return _block(_start_block(c[0], params, e, cfg), params, e, cfg, k), c[1] + 1
 
-    def body(carry: tuple[State, Array]) -> tuple[State, Array]:
-        s, b = carry
-        return _block(s, params, env, cfg), b + 1
-
-    final, _ = lax.while_loop(cond, body, (state0, jnp.zeros((), jnp.int32)))
+        final, _ = lax.while_loop(cond, body, (_release(final), jnp.zeros((), jnp.int32)))
     return _result(settle_landing(final, params, env, cfg), params, None)
 
 
@@ -546,22 +548,26 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
     m = -(-n // COMPACT_FRACTION)
     if cfg.save_every > 0 or not cfg.early_exit or n < 2 * COMPACT_FRACTION:
         return jax.vmap(lambda p: simulate(p, env, cfg))(params)
-    env = _with_ground_bound(env)
-    n_blocks = -(-cfg.n_steps // _BLOCK_STEPS)
+    flying = jax.vmap(lambda s, p: (s.phase < LANDED) & (s.t_s < p.max_flight_time_s))
 
-    run = jax.vmap(lambda s, p: _block(s, p, env, cfg))
-    flying = jax.vmap(lambda s, p: (s.phase != LANDED) & (s.t_s < p.max_flight_time_s))
-
-    def loop(s: State, p: Params, b: Array, more: Callable[[Array], Array]) -> tuple[State, Array]:
-        cond = lambda c: (c[1] < n_blocks) & more(flying(c[0], p))
+    def loop(s: State, p: Params, b: Array, run: Any, nb: int, more: Any) -> tuple[State, Array]:
+        cond = lambda c: (c[1] < nb) & more(flying(c[0], p))
         return lax.while_loop(cond, lambda c: (run(c[0], p), c[1] + 1), (s, b))
 
+    def fly(state: State, run: Any, nb: int) -> State:  # the whole batch, then the last M
+        state, b = loop(state, params, jnp.zeros((), jnp.int32), run, nb, lambda f: jnp.sum(f) > m)
+        idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
+        take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
+        sub, _ = loop(jax.tree.map(take, state), jax.tree.map(take, params), b, run, nb, jnp.any)
+        return jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
+
     state = jax.vmap(lambda p: initial_state(p, env, cfg))(params)
-    state, b = loop(state, params, jnp.zeros((), jnp.int32), lambda f: jnp.sum(f) > m)
-    idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
-    take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
-    sub_p = jax.tree.map(take, params)
-    sub, _ = loop(jax.tree.map(take, state), sub_p, b, jnp.any)
-    state = jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
+    for make, k, nb in _passes(env, cfg, params.vehicle):  # on a terrain two (see simulate)
+
+        def run(s: State, p: Params, make: Any = make, k: int = k) -> State:
+            e = make(flying(s, p), s.lat_deg, s.lon_deg)
+            return jax.vmap(lambda x, q: _block(_start_block(x, q, e, cfg), q, e, cfg, k))(s, p)
+
+        state = fly(_release(state), run, nb)
     finish = lambda s, p: _result(settle_landing(s, p, env, cfg), p, None)
     return jax.vmap(finish)(state, params)

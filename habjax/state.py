@@ -33,6 +33,7 @@ __all__ = [
     "FLOAT",
     "DESCENT",
     "LANDED",
+    "HELD",
     "PHASES",
     "STRATOSPHERE_ALT_M",
     "Config",
@@ -48,6 +49,10 @@ __all__ = [
 ]
 
 ASCENT, FLOAT, DESCENT, LANDED = 0, 1, 2, 3
+# A member in descent waiting, at its step's start, for the engine's second pass on a
+# ground function (habjax.integrate.simulate); never in a result. The phases below
+# LANDED are the flying ones.
+HELD = 4
 PHASES = {"ascent": ASCENT, "float": FLOAT, "descent": DESCENT}  # start phases by name
 STRATOSPHERE_ALT_M = 15000.0  # above it the physics ascent may take longer steps [m]
 
@@ -186,6 +191,10 @@ class Env(eqx.Module):
     # unknown). Set by the engine's loop (:func:`habjax.integrate.simulate`) so that the
     # ground is looked up only for members that can reach it (:mod:`habjax.ground_lookup`).
     ground_bound: Any = None
+    # Set by the engine's loop for its first pass on a terrain (a
+    # habjax.ground_lookup.PointBound): the ground is not looked up; a member in descent
+    # whose step would end at or below this bound is held (phase HELD) for the second.
+    hold_bound: Any = None
 
     def ground(self, params: Params, lat_deg: Array, lon_deg: Array) -> Array:
         if self.ground_fn is None:
@@ -223,7 +232,7 @@ class State(eqx.Module):
     air_m_s: Array
     gust_m_s: Array  # (3,) turbulence (Dryden / OU)
     wind_err_m_s: Array  # (2,) correlated wind error east, north
-    phase: Array  # int32: ASCENT, FLOAT, DESCENT, LANDED
+    phase: Array  # int32: ASCENT, FLOAT, DESCENT, LANDED (HELD inside the engine's loop)
     step: Array  # int32 step counter (the step noise: habjax.step_noise.step_normals)
     max_alt_m: Array
     left_domain: Array  # bool: the member met winds outside the source's domain

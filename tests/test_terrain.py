@@ -427,3 +427,36 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
             np.testing.assert_allclose(getattr(gated, field), getattr(each, field), atol=1e-8)
         np.testing.assert_allclose(gated.land_alt_m, each.land_alt_m, atol=1e-2)
     assert min(landing_steps) <= 4 and len(set(landing_steps)) >= 8
+
+
+def test_hold_box_bounds_the_ground_a_block_can_reach(jb_terrain, jb):
+    """The first pass's box (``habjax.ground_lookup.HoldBox``): its ground is the
+    chain's highest in the members' box widened by the block's reach (the DEM's hills,
+    not Tibet), a member outside the box or whose next step could reach that ground is
+    held, any other is not; a chunk across the antimeridian boxes every longitude."""
+    from habjax.ground_lookup import ground_bound, hold_box
+    from habjax.motion import descent_rate
+
+    bound = ground_bound(jb_terrain)
+    factor = lambda alt: descent_rate(jnp.ones((), alt.dtype), alt)  # noqa: E731
+    lat = jnp.asarray([36.55, 36.60, 36.62], jnp.float32)
+    lon = jnp.asarray([-84.30, -84.25, -84.20], jnp.float32)
+    fly = jnp.ones(3, bool)
+    box = hold_box(bound, fly, lat, lon, 20_000.0, factor)
+    dem_max = float(np.nanmax(jb["z"]))
+    assert dem_max <= float(box.top_m) - 1.0 < 1500.0  # 1 m for rounding
+    assert float(box.rate_factor) == pytest.approx(float(factor(box.top_m + 3000.0)))
+    assert float(box.lat_lo) == pytest.approx(36.55 - 20_000.0 / 111_320.0, abs=1e-5)
+    high, drop = jnp.float32(5000.0), jnp.float32(300.0)
+    assert not bool(box.holds(high, drop, lat[1], lon[1]))
+    assert bool(box.holds(box.top_m + 299.0, drop, lat[1], lon[1]))  # its step could land
+    assert bool(box.holds(high, drop, jnp.float32(36.0), lon[1]))  # south of the box
+    assert bool(box.holds(high, drop, lat[1], jnp.float32(-83.0)))  # east of the box
+    assert not bool(box.holds(high, drop, lat[1], lon[1] + 360.0))  # unwrapped longitude
+    assert bool(box.holds(high, jnp.float32(4000.0), lat[1], lon[1]))  # beyond the bound
+    seam = hold_box(
+        bound, fly, lat, jnp.asarray([179.9, -179.9, 179.5], jnp.float32), 20_000.0, factor
+    )
+    assert float(seam.lon_hi - seam.lon_lo) >= 360.0
+    band = bound.in_box(seam.lat_lo - 0.2, seam.lat_hi + 0.2, -180.0, 540.0)
+    assert float(seam.top_m) == pytest.approx(float(band) + 1.0)  # every longitude's ground
