@@ -16,7 +16,9 @@ Also times both, interleaved in the same run (three rounds, the best of each): T
 per trajectory (its median over the launches, each the best of 5 repeats) and habjax
 per trajectory in an ensemble of ``--members`` members (default 10^5, issue 12's size;
 warm, compile excluded, the library's default chunk size), at dt 60 s throughout and
-with the 120 s climb.
+with the 120 s climb. The ensemble runs on as many CPU devices as ``habjax predict``
+asks for (one per usable core, ``habjax.startup.use_cpu_cores``: the chunks spread over
+them; ``--devices 1`` for one), Tawhiri's solves on one core each, as each is run.
 Writes ``benchmarks/results/vs_tawhiri.json``. Needs Tawhiri (see tawhiri_reference.py).
 """
 
@@ -147,7 +149,21 @@ def main() -> int:
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--members", type=int, default=100_000, help="habjax ensemble size")
+    ap.add_argument(
+        "--devices", type=int, default=0, help="CPU devices (0: one per usable core, as the CLI)"
+    )
     args = ap.parse_args()
+    if args.devices < 0:
+        print("--devices: must be >= 0", file=sys.stderr)
+        return 2
+    import jax
+
+    from habjax.startup import CPU_DEVICES_ENV, use_cpu_cores
+
+    if args.devices:
+        os.environ[CPU_DEVICES_ENV] = str(args.devices)
+    use_cpu_cores(-(-args.members // 10_000))
+    devices = len(jax.devices("cpu"))
     if not DATA.exists():
         print(f"shared data not found: {DATA}", file=sys.stderr)
         return 2
@@ -174,7 +190,7 @@ def main() -> int:
         print(
             f"habjax {k:9s}: {e['per_trajectory_s'] * 1e6:.1f} us per trajectory in a"
             f" {e['members']}-member ensemble (chunks of {e['chunk']}, {e['warm_s']:.3f} s"
-            f" warm): {tw / e['per_trajectory_s']:.1f}x"
+            f" warm, {devices} CPU device(s)): {tw / e['per_trajectory_s']:.1f}x"
         )
     print(f"load average {os.getloadavg()[0]:.1f}")
     summary = {
@@ -188,6 +204,7 @@ def main() -> int:
         "habjax_ensemble_ascent120": ens["ascent120"],
         "speedup_per_trajectory_ascent120": tw / ens["ascent120"]["per_trajectory_s"],
         "load_average": os.getloadavg()[0],
+        "cpu_devices": devices,
     }
     OUT.parent.mkdir(parents=True, exist_ok=True)
     tmp = OUT.with_suffix(".tmp")
