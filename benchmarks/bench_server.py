@@ -150,16 +150,8 @@ def _cpu_s(pids: set[int]) -> float:
 
 def _rss_kb(pid: int) -> int:
     """Resident memory [KiB] of a process and all its descendants (from /proc)."""
-    kids = {pid}
-    for stat in Path("/proc").glob("[0-9]*/stat"):
-        try:
-            fields = stat.read_text().rsplit(")", 1)[1].split()
-        except OSError:
-            continue
-        if int(fields[1]) in kids or int(fields[1]) == pid:
-            kids.add(int(stat.parent.name))
     total = 0
-    for p in kids:
+    for p in _tree(pid):
         try:
             for line in Path(f"/proc/{p}/status").read_text().splitlines():
                 if line.startswith("VmRSS:"):

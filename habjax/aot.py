@@ -365,12 +365,18 @@ def _load(
 
 def _store(path: Path, blob: bytes) -> None:
     """Write ``blob`` to ``path`` atomically, then keep the newest :data:`MAX_ENTRIES`."""
+    _write_pruned(path, lambda f: f.write(blob), "wb")
+
+
+def _write_pruned(path: Path, write: Callable[[Any], Any], mode: str) -> None:
+    """Write ``path`` atomically by ``write(file)`` (opened with ``mode``), then keep the
+    newest :data:`MAX_ENTRIES` files of its suffix in its directory; OS errors dropped."""
     try:
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".bin")
-        with os.fdopen(fd, "wb") as f:
-            f.write(blob)
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=path.suffix)
+        with os.fdopen(fd, mode) as f:
+            write(f)
         os.replace(tmp, path)
-        entries = sorted(path.parent.glob("*.bin"), key=lambda p: p.stat().st_mtime)
+        entries = sorted(path.parent.glob(f"*{path.suffix}"), key=lambda p: p.stat().st_mtime)
         for old in entries[:-MAX_ENTRIES]:
             old.unlink(missing_ok=True)
     except OSError:
@@ -450,16 +456,9 @@ def save_hint() -> None:
         return
     try:
         path.parent.mkdir(mode=0o700, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=".tmp-", suffix=".json")
-        with os.fdopen(fd, "w") as f:
-            json.dump(_used, f)
-        os.replace(tmp, path)
-        hints = sorted(path.parent.glob("*.json"), key=lambda p: p.stat().st_mtime)
-        for old in hints[:-MAX_ENTRIES]:
-            old.unlink(missing_ok=True)
     except OSError:
-        with contextlib.suppress(OSError, UnboundLocalError):
-            os.unlink(tmp)
+        return
+    _write_pruned(path, lambda f: json.dump(_used, f), "w")
 
 
 def aot_jit(fn: Callable[..., Any]) -> AotFunction:

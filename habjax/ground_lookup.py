@@ -42,6 +42,7 @@ tiered one-pass loop with the unrolled search. What was tried and dropped is in
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Callable
 from typing import Any
 
@@ -362,21 +363,11 @@ def settle_landing(state: State, params: Params, env: Env, cfg: Config) -> State
     old = (ev.land_t_s, ev.land_lat_deg, ev.land_lon_deg, ev.land_alt_m)
     t, la, lo, al = (jnp.where(landed, p, o).astype(dtype) for p, o in zip(point, old, strict=True))
     ev = Events(ev.burst_t_s, ev.burst_lat_deg, ev.burst_lon_deg, ev.burst_alt_m, t, la, lo, al)
-    return State(
+    return dataclasses.replace(
+        state,
         t_s=jnp.where(landed, t, state.t_s),
-        lat0_deg=state.lat0_deg,
-        lon0_deg=state.lon0_deg,
         dlat_deg=jnp.where(landed, la - state.lat0_deg, state.dlat_deg).astype(dtype),
         dlon_deg=jnp.where(landed, wrap_lon(lo - state.lon0_deg), state.dlon_deg).astype(dtype),
         alt_m=jnp.where(landed, al, state.alt_m),
-        pos_comp=state.pos_comp,
-        vel_m_s=state.vel_m_s,
-        air_m_s=state.air_m_s,
-        gust_m_s=state.gust_m_s,
-        wind_err_m_s=state.wind_err_m_s,
-        phase=state.phase,
-        step=state.step,
-        max_alt_m=state.max_alt_m,
-        left_domain=state.left_domain,
         events=ev,
     )
