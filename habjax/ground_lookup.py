@@ -30,13 +30,12 @@ the bound as its ground: the landing test is false either way).
 
 The landing step is then located by :func:`settle_landing` (8 Illinois steps along the
 step's line, each a DEM-chain lookup), in a rolled loop: unrolled, each iteration's
-corner gathers recomputed every earlier iteration's arithmetic (3.6 us a member, 0.35
-of the flat chunk; rolled 0.6 us).
+corner gathers recomputed every earlier iteration's arithmetic.
 
-Measured 2026-12-16 (``bench_terrain.py``'s flight, 10^4 members in one chunk, dt
-60 s, interleaved in one process against the session-start tree, load 3.3-3.5): the
-terrain chunk 1.09x the flat one (wall; CPU 1.08-1.18x) against 1.22-1.24x for the
-tiered one-pass loop with the unrolled search. What was tried and dropped is in
+Measured by ``benchmarks/bench_terrain.py`` (10^4 members in one chunk, dt 60 s,
+2026-12-17 00:07 UTC, load 2): the terrain chunk 1.159x the flat one per member-step
+(1.189x in a rerun at load 1), against 1.233x for the tiered one-pass loop with the
+unrolled search. The probes behind each change, and what was tried and dropped, are in
 ``benchmarks/HISTORY.md`` (issue 10).
 """
 
