@@ -16,8 +16,11 @@ constant-rate flight on a terrain in two passes:
    descent rate bounded by the rate :data:`HOLD_ABOVE_M` higher up), or that has left
    the box, waits (phase ``HELD``), decided on each step's new state and carried in
    its phase, so the step's freeze mask stays the plain one.
-2. The waiting members, all near their ground at once, fly on with a lookup at every
-   step in 4-step blocks (one block lands 99.5 % of ``bench_terrain.py``'s members).
+2. The waiting members, all near their ground at once, fly on in 4-step blocks
+   (:func:`land_block`; one block lands 99.5 % of ``bench_terrain.py``'s members): the
+   steps look no ground up either, and after each block the ground under every step's
+   end point is looked up at once, on points the block's scan has written out (inside
+   the step each corner gather recomputed the step's geodesy).
 
 Each member's steps are the same arithmetic as with a lookup at every step (a step that
 cannot reach the ground cannot land), so landings are bit-identical to the one-pass
@@ -60,10 +63,12 @@ from habjax.vehicle import FloatRates
 __all__ = [
     "GroundBound",
     "HoldBox",
+    "NoLookup",
     "ground_bound",
     "ground_bound_m",
     "ground_when_near",
     "hold_box",
+    "land_block",
     "settle_landing",
 ]
 
@@ -267,6 +272,11 @@ class HoldBox(eqx.Module):
         return (alt_m - drop_m <= self.top_m) | (drop_m > HOLD_ABOVE_M) | out
 
 
+class NoLookup(eqx.Module):
+    """``Env.hold_bound`` of the second pass's steps: no lookup and nobody held; the
+    ground is looked up after each block (:func:`habjax.integrate._land_block`)."""
+
+
 #: How far above the box's highest ground [m] :attr:`HoldBox.rate_factor` holds.
 HOLD_ABOVE_M = 3000.0
 
@@ -301,6 +311,70 @@ def hold_box(
     top = bound.in_box(s - dlat, n + dlat, w - dlon, e + dlon).astype(dtype) + 1.0  # rounding
     rate = jnp.asarray(factor(top + HOLD_ABOVE_M), dtype)
     return HoldBox(top, s, n, w, e, rate)
+
+
+def land_block(
+    step: Callable[..., tuple[State, tuple[Array, ...]]],
+    s: State,
+    params: Params,
+    env: Env,
+    cfg: Config,
+    n: int,
+) -> State:
+    """The engine's second pass on a terrain, one block of one member: ``n`` steps
+    that look no ground up (``env.hold_bound`` a :class:`NoLookup`; ``step`` is
+    :func:`habjax.integrate._step`, which also returns the point where it would look
+    the ground up), then the ground under every step's end point at once. A member
+    whose step ended at or below it ends as a step with a lookup leaves it: at that
+    step's end (the step taken whole), its start kept in ``events`` for
+    :func:`settle_landing`; the result's fields are those of a lookup at every step
+    (the same arithmetic up to the landing step). Inside the step each corner gather
+    recomputed the step's geodesy; here the points are the scan's outputs."""
+
+    def one(x: State, _: None) -> tuple[State, tuple[Array, ...]]:
+        y, probe = step(x, params, env, cfg)
+        return y, (*probe, y.t_s, y.dlat_deg, y.dlon_deg, y.alt_m, y.left_domain)
+
+    last, rec = lax.scan(one, s, None, length=n)
+
+    # The first landing in a loop over the steps (its carry is materialised): a mask
+    # made of the lookups was copied into each of the state's selects.
+    def look(c: tuple[Any, ...], r: tuple[Array, ...]) -> tuple[tuple[Any, ...], None]:
+        found, land, start = c
+        ground, alt1, can, *end = r
+        hit = ~found & can & (alt1 <= ground)
+        land = tuple(jnp.where(hit, a, b) for a, b in zip((*end, *start), land, strict=True))
+        return (found | hit, land, tuple(end[:4])), None
+
+    start = (s.t_s, s.dlat_deg, s.dlon_deg, s.alt_m)
+    c0 = (jnp.zeros((), bool), (*start, s.left_domain, *start), start)
+    ground = env.ground(params, rec[0], rec[1])
+    found, (t, dlat, dlon, alt, left, *at), _ = lax.scan(look, c0, (ground, *rec[2:]))[0]
+    pick = lambda a, b: jnp.where(found, a, b)
+    prev = dataclasses.replace(s, dlat_deg=at[1], dlon_deg=at[2])  # the landing step's start
+    ev = last.events
+    land = zip(
+        (at[0], prev.lat_deg, prev.lon_deg, at[3]),
+        (ev.land_t_s, ev.land_lat_deg, ev.land_lon_deg, ev.land_alt_m),
+        strict=True,
+    )
+    ev = Events(
+        ev.burst_t_s,
+        ev.burst_lat_deg,
+        ev.burst_lon_deg,
+        ev.burst_alt_m,
+        *(pick(a, b) for a, b in land),
+    )
+    return dataclasses.replace(
+        last,
+        t_s=pick(t, last.t_s),
+        dlat_deg=pick(dlat, last.dlat_deg),
+        dlon_deg=pick(dlon, last.dlon_deg),
+        alt_m=pick(alt, last.alt_m),
+        left_domain=pick(left, last.left_domain),
+        phase=pick(jnp.full_like(last.phase, LANDED), last.phase),
+        events=ev,
+    )
 
 
 # --- the landing on a ground function ------------------------------------------------------

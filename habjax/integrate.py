@@ -47,9 +47,12 @@ from habjax import stages, turbulence
 from habjax.geodesy import enu_to_dlatlon_deg, fold_pole, wrap_lon
 from habjax.ground_lookup import (
     REACH_SPEED_M_S,
+    HoldBox,
+    NoLookup,
     ground_bound,
     ground_when_near,
     hold_box,
+    land_block,
     settle_landing,
 )
 from habjax.motion import (
@@ -193,6 +196,14 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     the next phase. Ended members, and members past the flight-time bound, are returned
     unchanged.
     """
+    return _step(state, params, env, cfg)[0]
+
+
+def _step(
+    state: State, params: Params, env: Env, cfg: Config
+) -> tuple[State, tuple[Array, Array, Array, Array]]:
+    """:func:`step`, and where it would look its ground up: ``(lat1, lon1, alt1, can)``
+    [deg, deg, m] (the step's end before an event cuts it; active and in descent)."""
     state = record_events(state, land=False)  # the burst the last step ended on
     dtype = state.alt_m.dtype
     phase = state.phase
@@ -250,7 +261,7 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     lon1 = wrap_lon(state.lon_deg + dlon)
     active = (phase < LANDED) & (state.t_s < params.max_flight_time_s)  # not HELD either
     hold = env.hold_bound is not None
-    if hold:  # the first pass on a terrain (simulate): nobody lands, some wait (_hold)
+    if hold:  # a terrain's passes (_passes): no lookup; in the first some wait (_hold)
         ground1 = jnp.full_like(alt1, -1e6)
     elif env.ground_fn is not None and env.ground_bound is not None:
         # Only a member in descent whose step ends at or below the ground's bound around
@@ -325,7 +336,9 @@ def step(state: State, params: Params, env: Env, cfg: Config) -> State:
     )
     # The flight-time bound ends every stage (``active``): the member is frozen from then on.
     out = jax.tree.map(lambda old, nw: jnp.where(active, nw, old), state, new)
-    return _hold(out, params, env, cfg) if hold else out
+    if isinstance(env.hold_bound, HoldBox):
+        out = _hold(out, params, env, cfg)
+    return out, (lat1, lon1, alt1, active & (phase == DESCENT))
 
 
 def _hold(s: State, params: Params, env: Env, cfg: Config) -> State:
@@ -436,28 +449,29 @@ def _block(s: State, params: Params, env: Env, cfg: Config, n: int = _BLOCK_STEP
 #: Steps per block of the second pass on a terrain (members from their bound to the ground).
 _SECOND_PASS_STEPS = 4
 
-
-Pass = tuple[Callable[[Array, Array, Array], Env], int, int]
+#: A pass's block of steps of one member: ``(state, params, env, cfg) -> state``.
+Pass = tuple[Callable[[Array, Array, Array], Env], Callable[..., State], int]
 
 
 def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
-    """The early-exit loop's passes: ``(env of a block, steps per block, blocks at most)``
-    each; the env is made from the block's flying mask and points (lat, lon) [deg].
+    """The early-exit loop's passes: ``(env of a block, block, blocks at most)`` each;
+    the env is made from the block's flying mask and points (lat, lon) [deg].
 
     On a :class:`~habjax.terrain.Terrain` chain and a constant-rate vehicle, two. The
     first looks no ground up: a member in descent whose step could end at or below the
     highest ground of its block's :class:`~habjax.ground_lookup.HoldBox` waits, phase
-    ``HELD``, at that step's start. The second flies the waiting members on with a lookup at every
-    step, in short blocks, since they are all near their ground at once. Each member's
-    steps are the same arithmetic as one pass with a lookup at every step (a member
-    above the bound cannot land), so landings are bit-identical, and the long part of
-    the flight has no lookup and no landing logic: the flat ground's step. Otherwise one
-    pass, the ground's bounds (if any) cutting the lookups."""
+    ``HELD``, at that step's start. The second flies the waiting members on in short
+    blocks, all near their ground at once, and looks the ground up after each
+    (:func:`~habjax.ground_lookup.land_block`). Each member's steps are the same
+    arithmetic as one pass with a lookup at every step (a member above the bound
+    cannot land), so landings are bit-identical, and the long part of the flight has
+    no lookup and no landing logic: the flat ground's step. Otherwise one pass, the
+    ground's bounds (if any) cutting the lookups."""
     n_blocks = -(-cfg.n_steps // _BLOCK_STEPS)
     env = _with_ground_bound(env)
     bound = env.ground_bound
     if bound is None or not isinstance(vehicle, Rates):
-        return [(lambda *_: env, _BLOCK_STEPS, n_blocks)]
+        return [(lambda *_: env, _block, n_blocks)]
     reach_m = _BLOCK_STEPS * max(cfg.dt_s, cfg.ascent_dt_s or 0.0) * REACH_SPEED_M_S
     plain = dataclasses.replace(env, ground_bound=None)
     factor = lambda alt: descent_rate(jnp.ones((), alt.dtype), alt, cfg.density_model)
@@ -466,12 +480,15 @@ def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
         box = hold_box(bound, flying, lat, lon, reach_m, factor)
         return dataclasses.replace(plain, hold_bound=box)
 
-    return [(first, _BLOCK_STEPS, n_blocks), (lambda *_: plain, _SECOND_PASS_STEPS, cfg.n_steps)]
+    held = lambda s, p, e, c: _block(_start_block(s, p, e, c), p, e, c)
+    free = dataclasses.replace(plain, hold_bound=NoLookup())
+    land = lambda s, p, e, c: land_block(_step, s, p, e, c, _SECOND_PASS_STEPS)
+    return [(first, held, n_blocks), (lambda *_: free, land, cfg.n_steps)]
 
 
 def _start_block(s: State, params: Params, env: Env, cfg: Config) -> State:
     """A block's start in the first pass: its box may be new, so holds are re-decided."""
-    return _hold(s, params, env, cfg) if env.hold_bound is not None else s
+    return _hold(s, params, env, cfg) if isinstance(env.hold_bound, HoldBox) else s
 
 
 def _release(s: State) -> State:
@@ -516,12 +533,12 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
 
     final = state0
     flying = lambda s: (s.phase < LANDED) & (s.t_s < params.max_flight_time_s)
-    for make, k, nb in _passes(env, cfg, params.vehicle):
+    for make, blk, nb in _passes(env, cfg, params.vehicle):
         cond = lambda c, nb=nb: (c[1] < nb) & flying(c[0])
 
-        def body(c: tuple[State, Array], make: Any = make, k: int = k) -> tuple[State, Array]:
+        def body(c: tuple[State, Array], make: Any = make, blk: Any = blk) -> tuple[State, Array]:
             e = make(flying(c[0]), c[0].lat_deg, c[0].lon_deg)
-            return _block(_start_block(c[0], params, e, cfg), params, e, cfg, k), c[1] + 1
+            return blk(c[0], params, e, cfg), c[1] + 1
 
         final, _ = lax.while_loop(cond, body, (_release(final), jnp.zeros((), jnp.int32)))
     return _result(settle_landing(final, params, env, cfg), params, None)
@@ -554,20 +571,25 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
         cond = lambda c: (c[1] < nb) & more(flying(c[0], p))
         return lax.while_loop(cond, lambda c: (run(c[0], p), c[1] + 1), (s, b))
 
-    def fly(state: State, run: Any, nb: int) -> State:  # the whole batch, then the last M
+    def fly(state: State, run: Any, nb: int, tail: bool) -> State:  # all, then the last M
         state, b = loop(state, params, jnp.zeros((), jnp.int32), run, nb, lambda f: jnp.sum(f) > m)
+        if not tail:
+            return state
         idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
         take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
         sub, _ = loop(jax.tree.map(take, state), jax.tree.map(take, params), b, run, nb, jnp.any)
         return jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
 
     state = jax.vmap(lambda p: initial_state(p, env, cfg))(params)
-    for make, k, nb in _passes(env, cfg, params.vehicle):  # on a terrain two (see simulate)
+    passes = _passes(env, cfg, params.vehicle)  # on a terrain two (see simulate)
+    for i, (make, blk, nb) in enumerate(passes):
 
-        def run(s: State, p: Params, make: Any = make, k: int = k) -> State:
+        def run(s: State, p: Params, make: Any = make, blk: Any = blk) -> State:
             e = make(flying(s, p), s.lat_deg, s.lon_deg)
-            return jax.vmap(lambda x, q: _block(_start_block(x, q, e, cfg), q, e, cfg, k))(s, p)
+            return jax.vmap(lambda x, q: blk(x, q, e, cfg))(s, p)
 
-        state = fly(_release(state), run, nb)
+        # On a terrain the first pass's last members fly on in the second (whose blocks
+        # land any member): the held ones land with them, not after a tail of their own.
+        state = fly(_release(state), run, nb, tail=i == len(passes) - 1)
     finish = lambda s, p: _result(settle_landing(s, p, env, cfg), p, None)
     return jax.vmap(finish)(state, params)
