@@ -13,7 +13,7 @@ of the mins (the median ratio is printed too). Per member-step means per step fl
 a member (its flight time / dt), the same count in both cases up to the landing
 height. Also the bare lookup: ``jax.vmap(terrain)`` on 10^6 points.
 
-    python benchmarks/bench_terrain.py [--members 10000] [--repeats 7]
+    python benchmarks/bench_terrain.py [--members 10000] [--repeats 21]
 
 Issue 10's target: the terrain lookup costs at most 10 % of the step (ratio <= 1.10).
 Writes ``benchmarks/results/bench_terrain.json``.
@@ -45,7 +45,7 @@ def _peak_rss_mb() -> float:
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--members", type=int, default=10_000)
-    ap.add_argument("--repeats", type=int, default=7, help="interleaved rounds (>= 1)")
+    ap.add_argument("--repeats", type=int, default=21, help="interleaved rounds (>= 1)")
     args = ap.parse_args(argv)
     if args.members < 1 or args.repeats < 1:
         print("--members and --repeats: must be at least 1", file=sys.stderr)
