@@ -39,8 +39,9 @@ Measured by ``benchmarks/bench_terrain.py`` (10^4 members in one chunk, dt 60 s,
 21 rounds, 2026-12-17 02:40 UTC, load 1.3): the terrain chunk 1.111x the flat one per
 member-step (1.092x in the run before), against 1.150-1.164x for the second pass with a
 lookup at every step and a tail of its own (the eighth session's tree) in the runs
-between, and 1.233x for the tiered one-pass loop with the unrolled search. The probes behind each change, and what was tried and dropped, are in
-``benchmarks/HISTORY.md`` (issue 10).
+between, and 1.233x for the tiered one-pass loop with the unrolled search. The probes
+behind each change, and what was tried and dropped, are in ``benchmarks/HISTORY.md``
+(issue 10).
 """
 
 from __future__ import annotations

@@ -191,9 +191,11 @@ class Env(eqx.Module):
     # unknown). Set by the engine's loop (:func:`habjax.integrate.simulate`) so that the
     # ground is looked up only for members that can reach it (:mod:`habjax.ground_lookup`).
     ground_bound: Any = None
-    # Set by the engine's loop for its first pass on a terrain (a
-    # habjax.ground_lookup.PointBound): the ground is not looked up; a member in descent
-    # whose step would end at or below this bound is held (phase HELD) for the second.
+    # Set by the engine's loop on a terrain (habjax.integrate.simulate): the ground is not
+    # looked up inside the step. A habjax.ground_lookup.HoldBox (the first pass): a member
+    # in descent whose step could end at or below its bound is held (phase HELD) for the
+    # second. A habjax.ground_lookup.NoLookup (the second pass): nobody is held, and the
+    # ground is looked up after each block (habjax.ground_lookup.land_block).
     hold_bound: Any = None
 
     def ground(self, params: Params, lat_deg: Array, lon_deg: Array) -> Array:

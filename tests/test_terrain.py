@@ -429,6 +429,52 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
     assert min(landing_steps) <= 4 and len(set(landing_steps)) >= 8
 
 
+def test_land_block_lands_where_a_lookup_at_every_step_does(gfs, jb_terrain):
+    """The second pass's block (``habjax.ground_lookup.land_block``): its steps look no
+    ground up, then the ground under their end points is looked up at once. A member
+    that met the ground ends as the steps with a lookup at every step leave it (the
+    landing step whole, its start in ``events``, the same time, point and flags); one
+    that did not is the plain steps' member."""
+    import dataclasses
+
+    import jax
+
+    from habjax import integrate
+    from habjax.ground_lookup import NoLookup, land_block
+
+    plain_fn = lambda la, lo: jb_terrain(la, lo)  # noqa: E731
+    landed = []
+    for alt in (700.0, 1300.0, 2000.0, 4000.0):
+        launch = Launch(36.59, -84.25, alt, T0, phase="descent")
+        b = build(launch, JB_FLIGHT, gfs, dt_s=60.0, ground_fn=jb_terrain)
+        p, cfg = b.params, b.cfg
+        s0 = integrate.initial_state(p, b.env, cfg)
+        free = dataclasses.replace(b.env, hold_bound=NoLookup())
+        each = dataclasses.replace(b.env, ground_fn=plain_fn)  # no bound: a lookup every step
+
+        def steps(s, e=each, p=p, cfg=cfg):
+            for _ in range(4):
+                s = integrate.step(s, p, e, cfg)
+            return s
+
+        got = jax.jit(lambda s, p=p, e=free, cfg=cfg: land_block(integrate._step, s, p, e, cfg, 4))(
+            s0
+        )
+        want = jax.jit(steps)(s0)
+        landed.append(int(got.phase) == 3)
+        assert int(got.phase) == int(want.phase)
+        fields = ["t_s", "dlat_deg", "dlon_deg", "alt_m", "left_domain", "max_alt_m"]
+        for f in fields:
+            np.testing.assert_array_equal(
+                np.asarray(getattr(got, f)), np.asarray(getattr(want, f)), f
+            )
+        for f in ("land_t_s", "land_lat_deg", "land_lon_deg", "land_alt_m", "burst_t_s"):
+            np.testing.assert_array_equal(
+                np.asarray(getattr(got.events, f)), np.asarray(getattr(want.events, f)), f
+            )
+    assert landed[0] and not landed[-1]  # 700 m lands in the block, 4 km does not
+
+
 def test_hold_box_bounds_the_ground_a_block_can_reach(jb_terrain, jb):
     """The first pass's box (``habjax.ground_lookup.HoldBox``): its ground is the
     chain's highest in the members' box widened by the block's reach (the DEM's hills,
