@@ -410,31 +410,42 @@ def settle_landing(state: State, params: Params, env: Env, cfg: Config) -> State
     ground = lambda f: env.ground(
         params, jnp.clip(lat0 + f * dlat, -90.0, 90.0), wrap_lon(lon0 + f * dlon)
     )
-    fa, fb = jnp.zeros_like(alt0), jnp.ones_like(alt0)
-    ha, hb = alt0 - ground(fa), alt0 + dz - ground(fb)
-    f = stages.fraction(ha, ha - hb)
+    last = LAND_ITERATIONS + 2
 
-    def illinois(_: Array, c: tuple[Array, ...]) -> tuple[Array, ...]:
-        fa, ha, fb, hb, f = c
-        hf = alt0 + f * dz - ground(f)
+    def search(k: Array, c: tuple[Array, ...]) -> tuple[Array, ...]:
+        """Step k of the search: the ends' heights (0, 1), the Illinois steps, then the
+        ground at the landing point (``last``); one lookup each."""
+        fa, ha, fb, hb, f, _ = c
+        at = jnp.where(k == 0, 0.0, jnp.where(k == 1, 1.0, f)).astype(f.dtype)
+        g = ground(at)
+        hf = alt0 + f * dz - g
         above = hf > 0.0  # the root lies in [f, fb], else in [fa, f]
         # Illinois: halve the value kept at the end point that stays, so it cannot stall.
-        fa, ha, fb, hb = (
+        ia, iha, ib, ihb = (
             jnp.where(above, f, fa),
             jnp.where(above, hf, 0.5 * ha),
             jnp.where(above, fb, f),
             jnp.where(above, 0.5 * hb, hf),
         )
-        return fa, ha, fb, hb, fa + (fb - fa) * stages.fraction(ha, ha - hb)
+        ill = (k >= 2) & (k < last)
+        ha = jnp.where(k == 0, alt0 - g, jnp.where(ill, iha, ha))
+        hb = jnp.where(k == 1, alt0 + dz - g, jnp.where(ill, ihb, hb))
+        fa, fb = jnp.where(ill, ia, fa), jnp.where(ill, ib, fb)
+        f = jnp.where(k == 1, stages.fraction(ha, ha - hb), f)
+        f = jnp.where(ill, ia + (ib - ia) * stages.fraction(iha, iha - ihb), f)
+        return fa, ha, fb, hb, f, g
 
-    # A rolled loop: unrolled, each lookup's corner gathers (own kernels on XLA:CPU)
-    # recomputed every earlier iteration's arithmetic (3.6 us a member, 0.35 of the flat
-    # chunk); the loop's carry is materialised once per iteration.
-    f = lax.fori_loop(0, LAND_ITERATIONS, illinois, (fa, ha, fb, hb, f))[4]
+    # One rolled loop for every lookup: unrolled, each lookup's corner gathers (own
+    # kernels on XLA:CPU) recomputed every earlier lookup's arithmetic (3.6 us a member,
+    # 0.35 of the flat chunk), and even the three outside the loop cost 2.5x bare ones;
+    # in the loop they read its carry, materialised once per step.
+    zero = jnp.zeros_like(alt0)
+    c0 = (zero, zero, jnp.ones_like(alt0), zero, zero, zero)
+    *_, f, ground_m = lax.fori_loop(0, last + 1, search, c0)
     lat = jnp.clip(lat0 + f * dlat, -90.0, 90.0)
     lon = wrap_lon(lon0 + f * dlon)
     dtype = state.alt_m.dtype
-    point = (t0 + f * (state.t_s - t0), lat, lon, env.ground(params, lat, lon))
+    point = (t0 + f * (state.t_s - t0), lat, lon, ground_m)
     old = (ev.land_t_s, ev.land_lat_deg, ev.land_lon_deg, ev.land_alt_m)
     t, la, lo, al = (jnp.where(landed, p, o).astype(dtype) for p, o in zip(point, old, strict=True))
     ev = Events(ev.burst_t_s, ev.burst_lat_deg, ev.burst_lon_deg, ev.burst_alt_m, t, la, lo, al)
