@@ -32,14 +32,15 @@ for the chunk only while some member is at or below that bound (a member above i
 the bound as its ground: the landing test is false either way).
 
 The landing step is then located by :func:`settle_landing` (8 Illinois steps along the
-step's line, each a DEM-chain lookup), in a rolled loop: unrolled, each iteration's
-corner gathers recomputed every earlier iteration's arithmetic.
+step's line, each a DEM-chain lookup), in a rolled loop with every lookup of the search
+inside it: unrolled, each iteration's corner gathers recomputed every earlier
+iteration's arithmetic.
 
 Measured by ``benchmarks/bench_terrain.py`` (10^4 members in one chunk, dt 60 s,
-21 rounds, 2026-12-17 02:40 UTC, load 1.3): the terrain chunk 1.111x the flat one per
-member-step (1.092x in the run before), against 1.150-1.164x for the second pass with a
-lookup at every step and a tail of its own (the eighth session's tree) in the runs
-between, and 1.233x for the tiered one-pass loop with the unrolled search. The probes
+21 rounds, 2026-12-17 02:27-03:41 UTC, load 1-2): the terrain chunk 1.08-1.18x the flat
+one per member-step, against 1.11-1.22x for the second pass with a lookup at every step
+and a tail of its own (the eighth session's tree) in runs between them, and 1.233x for
+the tiered one-pass loop with the unrolled search. The probes
 behind each change, and what was tried and dropped, are in ``benchmarks/HISTORY.md``
 (issue 10).
 """
