@@ -13,6 +13,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -252,7 +253,10 @@ def test_cli_fetch_then_predict_on_the_cache(server, shared_data, tmp_path, jb, 
     fetch = ["terrain", "fetch", "--around", "36.59,-84.25", "--radius-km", "5", "--progress"]
     assert main(fetch) == 0
     err = capsys.readouterr().err
-    assert "GLO-90 tiles" in err and "MB" in err  # the byte progress bar (rich, stderr)
+    # The byte progress bar (rich, stderr): done / total with a unit (not "MB/s" alone,
+    # which a fast loopback shows as "GB/s").
+    assert "GLO-90 tiles" in err
+    assert re.search(r"\d+(\.\d+)?/\d+(\.\d+)? (bytes|kB|MB|GB)", err), err
     assert main(["terrain", "fetch", "--around", "36.59,-84.25", "--radius-km", "-5"]) == 2
     out = tmp_path / "p.json"
     winds = require_path(shared_data / "winds" / "gfs-2026050118z")
