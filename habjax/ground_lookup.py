@@ -277,7 +277,7 @@ class HoldBox(eqx.Module):
 
 class NoLookup(eqx.Module):
     """``Env.hold_bound`` of the second pass's steps: no lookup and nobody held; the
-    ground is looked up after each block (:func:`habjax.integrate._land_block`)."""
+    ground is looked up after each block (:func:`land_block`)."""
 
 
 #: How far above the box's highest ground [m] :attr:`HoldBox.rate_factor` holds.
