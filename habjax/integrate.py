@@ -36,7 +36,7 @@ from __future__ import annotations
 
 import dataclasses
 from collections.abc import Callable
-from typing import Any
+from typing import Any, NamedTuple
 
 import jax
 import jax.numpy as jnp
@@ -439,23 +439,32 @@ def _with_ground_bound(env: Env) -> Env:
     return env
 
 
-def _block(s: State, params: Params, env: Env, cfg: Config, n: int = _BLOCK_STEPS) -> State:
-    """One block of ``n`` steps of one member: the body of the early-exit loops of both
-    :func:`simulate` and :func:`simulate_batch`."""
-    one = lambda x, _: (step(x, params, env, cfg), None)
-    return lax.scan(one, s, None, length=n)[0]
-
-
 #: Steps per block of the second pass on a terrain (members from their bound to the ground).
 _SECOND_PASS_STEPS = 4
 
-#: A pass's block of steps of one member: ``(state, params, env, cfg) -> state``.
-Pass = tuple[Callable[[Array, Array, Array], Env], Callable[..., State], int]
+
+class Pass(NamedTuple):
+    """A pass of the early-exit loops: at most ``n_blocks`` blocks, each an env made from
+    the flying mask and points [deg], ``start`` then ``units`` of ``unit`` (a step or a
+    :func:`~habjax.ground_lookup.land_block`), both ``(state, params, env, cfg)``."""
+
+    env_of: Callable[[Array, Array, Array], Env]
+    start: Callable[..., State]
+    unit: Callable[..., State]
+    units: int
+    n_blocks: int
+
+
+def _no_start(s: State, params: Params, env: Env, cfg: Config) -> State:
+    return s
+
+
+def _land_unit(s: State, params: Params, env: Env, cfg: Config) -> State:
+    return land_block(_step, s, params, env, cfg, _SECOND_PASS_STEPS)
 
 
 def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
-    """The early-exit loop's passes: ``(env of a block, block, blocks at most)`` each;
-    the env is made from the block's flying mask and points (lat, lon) [deg].
+    """The early-exit loop's passes (:class:`Pass`).
 
     On a :class:`~habjax.terrain.Terrain` chain and a constant-rate vehicle, two. The
     first looks no ground up: a member in descent whose step could end at or below the
@@ -471,7 +480,7 @@ def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
     env = _with_ground_bound(env)
     bound = env.ground_bound
     if bound is None or not isinstance(vehicle, Rates):
-        return [(lambda *_: env, _block, n_blocks)]
+        return [Pass(lambda *_: env, _no_start, step, _BLOCK_STEPS, n_blocks)]
     reach_m = _BLOCK_STEPS * max(cfg.dt_s, cfg.ascent_dt_s or 0.0) * REACH_SPEED_M_S
     plain = dataclasses.replace(env, ground_bound=None)
     factor = lambda alt: descent_rate(jnp.ones((), alt.dtype), alt, cfg.density_model)
@@ -480,10 +489,11 @@ def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
         box = hold_box(bound, flying, lat, lon, reach_m, factor)
         return dataclasses.replace(plain, hold_bound=box)
 
-    held = lambda s, p, e, c: _block(_start_block(s, p, e, c), p, e, c)
     free = dataclasses.replace(plain, hold_bound=NoLookup())
-    land = lambda s, p, e, c: land_block(_step, s, p, e, c, _SECOND_PASS_STEPS)
-    return [(first, held, n_blocks), (lambda *_: free, land, cfg.n_steps)]
+    return [
+        Pass(first, _start_block, step, _BLOCK_STEPS, n_blocks),
+        Pass(lambda *_: free, _no_start, _land_unit, 1, cfg.n_steps),
+    ]
 
 
 def _start_block(s: State, params: Params, env: Env, cfg: Config) -> State:
@@ -533,12 +543,14 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
 
     final = state0
     flying = lambda s: (s.phase < LANDED) & (s.t_s < params.max_flight_time_s)
-    for make, blk, nb in _passes(env, cfg, params.vehicle):
-        cond = lambda c, nb=nb: (c[1] < nb) & flying(c[0])
+    for ps in _passes(env, cfg, params.vehicle):
+        cond = lambda c, nb=ps.n_blocks: (c[1] < nb) & flying(c[0])
 
-        def body(c: tuple[State, Array], make: Any = make, blk: Any = blk) -> tuple[State, Array]:
-            e = make(flying(c[0]), c[0].lat_deg, c[0].lon_deg)
-            return blk(c[0], params, e, cfg), c[1] + 1
+        def body(c: tuple[State, Array], ps: Pass = ps) -> tuple[State, Array]:
+            e = ps.env_of(flying(c[0]), c[0].lat_deg, c[0].lon_deg)
+            one = lambda x, _: (ps.unit(x, params, e, cfg), None)
+            x = lax.scan(one, ps.start(c[0], params, e, cfg), None, length=ps.units)[0]
+            return x, c[1] + 1
 
         final, _ = lax.while_loop(cond, body, (_release(final), jnp.zeros((), jnp.int32)))
     return _result(settle_landing(final, params, env, cfg), params, None)
@@ -550,46 +562,58 @@ COMPACT_FRACTION = 8
 
 
 def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
-    """``jax.vmap(simulate)`` over ``params`` (every leaf batched on axis 0), results
-    bitwise identical, with the last members' steps cheaper.
+    """``jax.vmap(simulate)`` over ``params`` (every leaf batched on axis 0), cheaper.
 
-    A batch of N runs until its slowest member (a 10^4 chunk of the standard profile:
-    184 steps for a mean flight of 147, benchmarks/PROFILE.md step 4). Here the blocks
-    of steps run on the whole batch until at most ``M = ceil(N / COMPACT_FRACTION)``
-    members still fly; those (a static-size buffer, padded) are gathered, finished on
-    their own, and scattered back. Each member's steps are the same arithmetic as in
-    :func:`simulate`. A trajectory or a fixed-length loop (``save_every``,
-    ``early_exit=False``) is the plain vmap.
+    Each member's steps are the same arithmetic as in :func:`simulate`; the results are
+    bitwise the same for any batch size and any order of the members (the ensemble's
+    chunk and device invariance), and equal ``vmap(simulate)``'s to rounding: the step
+    compiles apart (in float32 about 0.3 % of members land one ulp apart).
+
+    A batch runs until its slowest member (benchmarks/PROFILE.md). Here each step runs
+    behind the batch's test (``lax.cond``), so the whole batch stops at the step where
+    at most ``M = ceil(N / COMPACT_FRACTION)`` members fly, not at its block's end (8
+    steps of everyone a phase on average), and XLA:CPU runs the step faster inside the
+    conditional. Those M (a padded static buffer; none under ``2 * COMPACT_FRACTION``)
+    are gathered, finished on their own (on a terrain both passes again) and scattered
+    back. A trajectory or a fixed-length loop is the plain vmap.
     """
-    n = params.launch_lat_deg.shape[0]
-    m = -(-n // COMPACT_FRACTION)
-    if cfg.save_every > 0 or not cfg.early_exit or n < 2 * COMPACT_FRACTION:
+    if cfg.save_every > 0 or not cfg.early_exit:
         return jax.vmap(lambda p: simulate(p, env, cfg))(params)
+    n = params.launch_lat_deg.shape[0]
+    compact = n >= 2 * COMPACT_FRACTION
+    m = -(-n // COMPACT_FRACTION) if compact else 0
     flying = jax.vmap(lambda s, p: (s.phase < LANDED) & (s.t_s < p.max_flight_time_s))
 
-    def loop(s: State, p: Params, b: Array, run: Any, nb: int, more: Any) -> tuple[State, Array]:
-        cond = lambda c: (c[1] < nb) & more(flying(c[0], p))
-        return lax.while_loop(cond, lambda c: (run(c[0], p), c[1] + 1), (s, b))
+    def loop(s: State, p: Params, b: Array, ps: Pass, more: Any) -> tuple[State, Array]:
+        def run(s: State) -> State:
+            e = ps.env_of(flying(s, p), s.lat_deg, s.lon_deg)
+            unit = lambda x: jax.vmap(lambda a, q: ps.unit(a, q, e, cfg))(x, p)
+            # Each unit behind the chunk's own test: the pass ends at the step where it
+            # should, not at its block's end (the whole chunk's steps past it were 8 a
+            # pass on average), and XLA:CPU runs the step faster inside a conditional.
+            gated = lambda x, _: (lax.cond(more(flying(x, p)), unit, lambda y: y, x), None)
+            x = jax.vmap(lambda a, q: ps.start(a, q, e, cfg))(s, p)
+            return lax.scan(gated, x, None, length=ps.units)[0]
 
-    def fly(state: State, run: Any, nb: int, tail: bool) -> State:  # all, then the last M
-        state, b = loop(state, params, jnp.zeros((), jnp.int32), run, nb, lambda f: jnp.sum(f) > m)
-        if not tail:
-            return state
-        idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
-        take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
-        sub, _ = loop(jax.tree.map(take, state), jax.tree.map(take, params), b, run, nb, jnp.any)
-        return jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
+        cond = lambda c: (c[1] < ps.n_blocks) & more(flying(c[0], p))
+        return lax.while_loop(cond, lambda c: (run(c[0]), c[1] + 1), (s, b))
 
+    # Every pass on the whole batch while more than M fly, then every pass on the last M.
+    # On a terrain (two passes) the first pass's last members fly on in the second's
+    # block in which the held ones land, and the tail flies both passes again: its
+    # stragglers fly the plain step until they are near their ground.
     state = jax.vmap(lambda p: initial_state(p, env, cfg))(params)
     passes = _passes(env, cfg, params.vehicle)  # on a terrain two (see simulate)
-    for i, (make, blk, nb) in enumerate(passes):
-
-        def run(s: State, p: Params, make: Any = make, blk: Any = blk) -> State:
-            e = make(flying(s, p), s.lat_deg, s.lon_deg)
-            return jax.vmap(lambda x, q: blk(x, q, e, cfg))(s, p)
-
-        # On a terrain the first pass's last members fly on in the second (whose blocks
-        # land any member): the held ones land with them, not after a tail of their own.
-        state = fly(_release(state), run, nb, tail=i == len(passes) - 1)
+    blocks, zero = [], jnp.zeros((), jnp.int32)
+    for ps in passes:
+        state, b = loop(_release(state), params, zero, ps, lambda f: jnp.sum(f) > m)
+        blocks.append(b)
+    if compact:
+        idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
+        take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
+        sub, sub_params = jax.tree.map(take, state), jax.tree.map(take, params)
+        for ps, b in zip(passes, blocks, strict=True):
+            sub, _ = loop(_release(sub), sub_params, b, ps, jnp.any)
+        state = jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
     finish = lambda s, p: _result(settle_landing(s, p, env, cfg), p, None)
     return jax.vmap(finish)(state, params)

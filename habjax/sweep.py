@@ -3,8 +3,9 @@
 A sweep is H launch times x N members. Each launch time's nominal :class:`Params` is
 built on the host (:func:`habjax.prediction.build`: its own launch time and, in the
 physics profile, its own fill from that hour's launch air); the H nominals are stacked
-on a leading axis and the engine runs ``vmap`` over launch times of ``vmap`` over
-members: one compiled program and one call per chunk of members for all hours at once,
+on a leading axis, every hour's members are drawn (``vmap`` over launch times of
+``vmap`` over members) and flown as one batch (:func:`habjax.integrate.simulate_batch`):
+one compiled program and one call per chunk of members for all hours at once,
 so H hours cost about one compile and one run instead of H of each. Slot 0 of every
 hour is the nominal (deterministic) flight itself, so it rides in the same call. Member
 ``i`` of every hour draws its perturbations from ``fold_in(key, i)`` exactly as
@@ -27,7 +28,7 @@ import numpy as np
 
 from habjax.ensemble import EnsembleRun, Uncertainty, sample_member
 from habjax.inputs import InputError
-from habjax.integrate import simulate
+from habjax.integrate import simulate_batch
 from habjax.prediction import (
     EnsemblePrediction,
     Flight,
@@ -58,16 +59,20 @@ def _chunk(
     n_forecast: int,
     prior: Any = None,
 ) -> FlightResult:
-    def hour(nominal: Params) -> FlightResult:
-        def one(slot: jax.Array) -> FlightResult:
+    def hour(nominal: Params) -> Params:
+        def one(slot: jax.Array) -> Params:
             # slot 0: the nominal flight itself; slot j: member j - 1
             member = sample_member(nominal, unc_arr, key, slot - 1, n_forecast, prior)
-            p = jax.tree.map(lambda a, b: jnp.where(slot == 0, a, b), nominal, member)
-            return simulate(p, env, cfg)
+            return jax.tree.map(lambda a, b: jnp.where(slot == 0, a, b), nominal, member)
 
         return jax.vmap(one)(indices)
 
-    return jax.vmap(hour)(nominals)
+    # Every hour's slots flown as one batch: the ensemble's runner (its compaction and
+    # gated blocks), so hour h is bitwise the ensemble of that launch time.
+    params = jax.vmap(hour)(nominals)
+    h, c = params.launch_lat_deg.shape
+    flat = jax.tree.map(lambda a: a.reshape(h * c, *a.shape[2:]), params)
+    return jax.tree.map(lambda a: a.reshape(h, c, *a.shape[1:]), simulate_batch(flat, env, cfg))
 
 
 def run_sweep_ensemble(

@@ -112,9 +112,11 @@ def test_sweep_with_a_learned_vehicle_is_each_hours_vehicle_ensemble(tmp_path):
         assert a.land_lat_deg.dtype == np.float64
         for name in ("land_lat_deg", "land_lon_deg", "burst_alt_m", "flight_time_s"):
             np.testing.assert_allclose(getattr(a, name), getattr(b, name), rtol=0, atol=1e-9)
+        # The nominal flight: the sweep's slot 0 (the batch runner) against
+        # predict_ensemble's own single flight, two programs compiled apart (~1 cm).
         la, lb = ens.deterministic.landing, ref.deterministic.landing
-        assert la["latitude"] == pytest.approx(lb["latitude"], abs=1e-7)
-        assert la["longitude"] == pytest.approx(lb["longitude"], abs=1e-7)
+        assert la["latitude"] == pytest.approx(lb["latitude"], abs=1e-6)
+        assert la["longitude"] == pytest.approx(lb["longitude"], abs=1e-6)
         assert ens.deterministic.vehicle == ref.deterministic.vehicle
         assert ens.deterministic.vehicle["file"] == "rig.json"
         assert ens.to_dict()["ensemble"]["sampled_from_vehicle"]

@@ -408,8 +408,12 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
     plain_fn = lambda la, lo: jb_terrain(la, lo)  # noqa: E731
     skip, plain = run(jb_terrain), run(plain_fn)
     assert bool(np.all(skip.landed))
-    for field in ("land_t_s", "land_lat_deg", "land_lon_deg", "land_alt_m"):
-        np.testing.assert_allclose(getattr(skip, field), getattr(plain, field), rtol=1e-12)
+    # The same landing step and point to rounding: the programs compile apart (the two
+    # passes' steps run in a chunk-level conditional, the plain function's with a lookup).
+    for field, tol in (("land_t_s", 1e-3), ("land_lat_deg", 1e-8), ("land_lon_deg", 1e-8)):
+        np.testing.assert_allclose(getattr(skip, field), getattr(plain, field), atol=tol)
+    np.testing.assert_allclose(skip.land_alt_m, plain.land_alt_m, atol=1e-2)
+    np.testing.assert_array_equal(np.ceil(skip.land_t_s / 60.0), np.ceil(plain.land_t_s / 60.0))
     # Descents started above the hills (the same compiled programs; the first steps
     # have no vertical speed yet) land on the same step as the lookup at every step and
     # at the same point to rounding (the float32 DEM turns last-bit differences of the
