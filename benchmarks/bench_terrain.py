@@ -9,7 +9,8 @@ in one chunk, dt 60 s, wind error on.
 Flat and terrain runs are interleaved in one process (flat, terrain, then terrain,
 flat, ... so a drift in the machine's speed hits both alike), ``--repeats`` rounds;
 each case reports the min and median of its warm runs, and the overhead is the ratio
-of the mins (the median ratio is printed too). Per member-step means per step flown by
+of the mins (the medians' ratio is printed too, and the median over the rounds of each
+round's own ratio, which cancels a drift between rounds). Per member-step means per step flown by
 a member (its flight time / dt), the same count in both cases up to the landing
 height. Also the bare lookup: ``jax.vmap(terrain)`` on 10^6 points.
 
@@ -110,6 +111,11 @@ def main(argv: list[str] | None = None) -> int:
     f, t = rows["flat"], rows["terrain"]
     ratio_min = t["ns_per_member_step_min"] / f["ns_per_member_step_min"]
     ratio_median = t["ns_per_member_step_median"] / f["ns_per_member_step_median"]
+    # Each round's own ratio (its flat and terrain runs are adjacent): drift between
+    # rounds cancels; the median over the rounds.
+    per_step = f["member_steps"] / t["member_steps"]
+    paired = [b / a * per_step for a, b in zip(f["times_s"], t["times_s"], strict=True)]
+    ratio_paired = statistics.median(paired)
     # The bare lookup (DEM + fallback chain) on 10^6 points in the flight's box.
     rng = np.random.default_rng(0)
     lat = jnp.asarray(rng.uniform(36.3, 36.9, 1_000_000), jnp.float32)
@@ -139,6 +145,7 @@ def main(argv: list[str] | None = None) -> int:
         "terrain": t,
         "ratio_min": round(ratio_min, 4),
         "ratio_median": round(ratio_median, 4),
+        "ratio_paired_median": round(ratio_paired, 4),
         "step_overhead_fraction": round(ratio_min - 1.0, 4),
         "lookup_ns_per_point": round(lookup_ns, 1),
         "peak_rss_mb": _peak_rss_mb(),
@@ -156,9 +163,10 @@ def main(argv: list[str] | None = None) -> int:
             f" {r['member_steps_per_s'] / 1e6:8.2f}"
         )
     print(
-        f"terrain/flat per member-step: {ratio_min:.3f} (mins), {ratio_median:.3f} (medians);"
-        f" target <= 1.10; bare lookup {lookup_ns:.1f} ns/point; peak RSS"
-        f" {result['peak_rss_mb']:.0f} MB; load average {load_start[0]:.2f} -> {load_end[0]:.2f}"
+        f"terrain/flat per member-step: {ratio_min:.3f} (mins), {ratio_median:.3f} (medians),"
+        f" {ratio_paired:.3f} (median of the rounds' ratios); target <= 1.10; bare lookup"
+        f" {lookup_ns:.1f} ns/point; peak RSS {result['peak_rss_mb']:.0f} MB;"
+        f" load average {load_start[0]:.2f} -> {load_end[0]:.2f}"
     )
     OUT.parent.mkdir(parents=True, exist_ok=True)
     tmp_out = OUT.with_suffix(".tmp")
