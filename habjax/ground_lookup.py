@@ -23,13 +23,14 @@ constant-rate flight on a terrain in two passes:
    the step each corner gather recomputed the step's geodesy).
 
 Each member's steps are the same arithmetic as with a lookup at every step (a step that
-cannot reach the ground cannot land), so landings are bit-identical to the one-pass
-loop. Other vehicles (physics, float) and the fixed-length loops (trajectories, fits)
-keep one pass with the step's lookup in three tiers (:func:`ground_when_near`), each a
-``lax.cond`` on one chunk-level value: far above the chain's highest height nothing
-runs; near, the bound is tightened to the descending members' box; the lookup runs
-for the chunk only while some member is at or below that bound (a member above it gets
-the bound as its ground: the landing test is false either way).
+cannot reach the ground cannot land), so landings are those of the one-pass loop
+(bit-identical in the same program; to rounding where the two compile apart). Other vehicles
+(physics, float) and the fixed-length loops (trajectories, fits) keep one pass with the
+step's lookup in three tiers (:func:`ground_when_near`), each a ``lax.cond`` on one
+chunk-level value: far above the chain's highest height nothing runs; near, the bound is
+tightened to the descending members' box; the lookup runs for the chunk only while some
+member is at or below that bound (a member above it gets the bound as its ground: the
+landing test is false either way).
 
 The landing step is then located by :func:`settle_landing` (8 Illinois steps along the
 step's line, each a DEM-chain lookup), in a rolled loop with every lookup of the search
@@ -37,12 +38,11 @@ inside it: unrolled, each iteration's corner gathers recomputed every earlier
 iteration's arithmetic.
 
 Measured by ``benchmarks/bench_terrain.py`` (10^4 members in one chunk, dt 60 s,
-21 rounds, 2026-12-17 02:27-03:41 UTC, load 1-2): the terrain chunk 1.08-1.18x the flat
-one per member-step, against 1.11-1.22x for the second pass with a lookup at every step
-and a tail of its own (the eighth session's tree) in runs between them, and 1.233x for
-the tiered one-pass loop with the unrolled search. The probes
-behind each change, and what was tried and dropped, are in ``benchmarks/HISTORY.md``
-(issue 10).
+21 rounds): the terrain chunk 1.03-1.19x the flat one per member-step (median 1.11,
+sixteen runs, 2026-12-17 06:03-06:10 UTC, load 1-1.7), both ~20 % faster than with
+block-wise phases; 1.233x for the tiered one-pass loop with the unrolled search. The
+probes behind each change, and what was tried and dropped, are in
+``benchmarks/HISTORY.md`` (issue 10).
 """
 
 from __future__ import annotations
