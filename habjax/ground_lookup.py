@@ -356,17 +356,12 @@ def land_block(
     pick = lambda a, b: jnp.where(found, a, b)
     prev = dataclasses.replace(s, dlat_deg=at[1], dlon_deg=at[2])  # the landing step's start
     ev = last.events
-    land = zip(
-        (at[0], prev.lat_deg, prev.lon_deg, at[3]),
-        (ev.land_t_s, ev.land_lat_deg, ev.land_lon_deg, ev.land_alt_m),
-        strict=True,
-    )
-    ev = Events(
-        ev.burst_t_s,
-        ev.burst_lat_deg,
-        ev.burst_lon_deg,
-        ev.burst_alt_m,
-        *(pick(a, b) for a, b in land),
+    ev = dataclasses.replace(
+        ev,
+        land_t_s=pick(at[0], ev.land_t_s),
+        land_lat_deg=pick(prev.lat_deg, ev.land_lat_deg),
+        land_lon_deg=pick(prev.lon_deg, ev.land_lon_deg),
+        land_alt_m=pick(at[3], ev.land_alt_m),
     )
     return dataclasses.replace(
         last,
