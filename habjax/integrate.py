@@ -455,10 +455,6 @@ class Pass(NamedTuple):
     n_blocks: int
 
 
-def _no_start(s: State, params: Params, env: Env, cfg: Config) -> State:
-    return s
-
-
 def _land_unit(s: State, params: Params, env: Env, cfg: Config) -> State:
     return land_block(_step, s, params, env, cfg, _SECOND_PASS_STEPS)
 
@@ -480,7 +476,7 @@ def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
     env = _with_ground_bound(env)
     bound = env.ground_bound
     if bound is None or not isinstance(vehicle, Rates):
-        return [Pass(lambda *_: env, _no_start, step, _BLOCK_STEPS, n_blocks)]
+        return [Pass(lambda *_: env, _start_block, step, _BLOCK_STEPS, n_blocks)]
     reach_m = _BLOCK_STEPS * max(cfg.dt_s, cfg.ascent_dt_s or 0.0) * REACH_SPEED_M_S
     plain = dataclasses.replace(env, ground_bound=None)
     factor = lambda alt: descent_rate(jnp.ones((), alt.dtype), alt, cfg.density_model)
@@ -492,12 +488,13 @@ def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
     free = dataclasses.replace(plain, hold_bound=NoLookup())
     return [
         Pass(first, _start_block, step, _BLOCK_STEPS, n_blocks),
-        Pass(lambda *_: free, _no_start, _land_unit, 1, cfg.n_steps),
+        Pass(lambda *_: free, _start_block, _land_unit, 1, cfg.n_steps),
     ]
 
 
 def _start_block(s: State, params: Params, env: Env, cfg: Config) -> State:
-    """A block's start in the first pass: its box may be new, so holds are re-decided."""
+    """A block's start: in the first pass on a terrain its box may be new, so holds are
+    re-decided; otherwise the state as it is."""
     return _hold(s, params, env, cfg) if isinstance(env.hold_bound, HoldBox) else s
 
 
@@ -584,36 +581,39 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
     m = -(-n // COMPACT_FRACTION) if compact else 0
     flying = jax.vmap(lambda s, p: (s.phase < LANDED) & (s.t_s < p.max_flight_time_s))
 
-    def loop(s: State, p: Params, b: Array, ps: Pass, more: Any) -> tuple[State, Array]:
-        def run(s: State) -> State:
-            e = ps.env_of(flying(s, p), s.lat_deg, s.lon_deg)
+    def loop(s: State, p: Params, k: Array, ps: Pass, more: Any) -> tuple[State, Array]:
+        def run(c: tuple[State, Array]) -> tuple[State, Array]:
+            e = ps.env_of(flying(c[0], p), c[0].lat_deg, c[0].lon_deg)
             unit = lambda x: jax.vmap(lambda a, q: ps.unit(a, q, e, cfg))(x, p)
+
             # Each unit behind the chunk's own test: the pass ends at the step where it
             # should, not at its block's end (the whole chunk's steps past it were 8 a
             # pass on average), and XLA:CPU runs the step faster inside a conditional.
-            gated = lambda x, _: (lax.cond(more(flying(x, p)), unit, lambda y: y, x), None)
-            x = jax.vmap(lambda a, q: ps.start(a, q, e, cfg))(s, p)
-            return lax.scan(gated, x, None, length=ps.units)[0]
+            def gated(x: State, _: None) -> tuple[State, Array]:
+                go = more(flying(x, p))
+                return lax.cond(go, unit, lambda y: y, x), go.astype(jnp.int32)
 
-        cond = lambda c: (c[1] < ps.n_blocks) & more(flying(c[0], p))
-        return lax.while_loop(cond, lambda c: (run(c[0]), c[1] + 1), (s, b))
+            x = jax.vmap(lambda a, q: ps.start(a, q, e, cfg))(c[0], p)
+            x, went = lax.scan(gated, x, None, length=ps.units)
+            return x, c[1] + jnp.sum(went, dtype=jnp.int32)
 
-    # Every pass on the whole batch while more than M fly, then every pass on the last M.
-    # On a terrain (two passes) the first pass's last members fly on in the second's
-    # block in which the held ones land, and the tail flies both passes again: its
-    # stragglers fly the plain step until they are near their ground.
+        cond = lambda c: (c[1] < ps.n_blocks * ps.units) & more(flying(c[0], p))
+        return lax.while_loop(cond, run, (s, k))
+
+    # Every pass on the whole batch while more than M fly (on a terrain the first pass's
+    # last members fly on in the second's), then every pass again on the last M.
     state = jax.vmap(lambda p: initial_state(p, env, cfg))(params)
     passes = _passes(env, cfg, params.vehicle)  # on a terrain two (see simulate)
-    blocks, zero = [], jnp.zeros((), jnp.int32)
+    flown, zero = [], jnp.zeros((), jnp.int32)
     for ps in passes:
-        state, b = loop(_release(state), params, zero, ps, lambda f: jnp.sum(f) > m)
-        blocks.append(b)
+        state, k = loop(_release(state), params, zero, ps, lambda f: jnp.sum(f) > m)
+        flown.append(k)
     if compact:
         idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
         take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
         sub, sub_params = jax.tree.map(take, state), jax.tree.map(take, params)
-        for ps, b in zip(passes, blocks, strict=True):
-            sub, _ = loop(_release(sub), sub_params, b, ps, jnp.any)
+        for ps, k in zip(passes, flown, strict=True):
+            sub, _ = loop(_release(sub), sub_params, k, ps, jnp.any)
         state = jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
     finish = lambda s, p: _result(settle_landing(s, p, env, cfg), p, None)
     return jax.vmap(finish)(state, params)

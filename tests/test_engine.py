@@ -257,6 +257,36 @@ def test_simulate_batch_compacts_and_is_bitwise_vmap():
     assert any(0 < s <= n // COMPACT_FRACTION for s in still)
 
 
+def test_simulate_batch_tail_keeps_the_time_bound():
+    """Members still flying at the flight-time bound end there in the compacted tail, as
+    in ``vmap(simulate)`` (the gated blocks end part-way; the loops' step bound counts
+    the steps flown, so it never cuts a flight before its time bound)."""
+    from habjax.integrate import COMPACT_FRACTION, simulate_batch
+
+    n = 64
+    free = build(Launch(52.0, 0.0, 0.0, T0), Flight(), SeedProfileWind(), dt_s=30.0)
+    t = np.sort(
+        np.asarray(
+            eqx.filter_jit(simulate_batch)(
+                _members(free.params, n), free.env, free.cfg
+            ).flight_time_s
+        )
+    )
+    bound = float(t[n - n // COMPACT_FRACTION + 2])  # the slowest few (< N/8) hit it
+    b = build(
+        Launch(52.0, 0.0, 0.0, T0), Flight(), SeedProfileWind(), dt_s=30.0, max_flight_time_s=bound
+    )
+    ps = _members(b.params, n)
+    ref = eqx.filter_jit(jax.vmap(simulate, in_axes=(0, None, None)))(ps, b.env, b.cfg)
+    got = eqx.filter_jit(simulate_batch)(ps, b.env, b.cfg)
+    cut = ~np.asarray(got.landed)
+    assert 0 < cut.sum() < n // COMPACT_FRACTION
+    np.testing.assert_allclose(got.flight_time_s, ref.flight_time_s, rtol=0, atol=1e-6)
+    assert np.all(np.asarray(got.flight_time_s)[cut] >= bound)
+    for name in ("land_lat_deg", "land_lon_deg"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=0, atol=1e-9)
+
+
 def test_no_recompilation_for_new_values():
     traces = []
 
