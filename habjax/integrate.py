@@ -586,10 +586,7 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
             e = ps.env_of(flying(c[0], p), c[0].lat_deg, c[0].lon_deg)
             unit = lambda x: jax.vmap(lambda a, q: ps.unit(a, q, e, cfg))(x, p)
 
-            # Each unit behind the chunk's own test: the pass ends at the step where it
-            # should, not at its block's end (the whole chunk's steps past it were 8 a
-            # pass on average), and XLA:CPU runs the step faster inside a conditional.
-            def gated(x: State, _: None) -> tuple[State, Array]:
+            def gated(x: State, _: None) -> tuple[State, Array]:  # see the docstring
                 go = more(flying(x, p))
                 return lax.cond(go, unit, lambda y: y, x), go.astype(jnp.int32)
 
