@@ -132,6 +132,21 @@ def test_members_that_leave_the_winds_are_left_out_of_the_dispersion():
     assert "members_left_domain" in json.loads(formats.render(ens, "tawhiri-json"))["warnings"]
 
 
+def test_a_launch_at_the_forecast_s_first_field_loses_no_member():
+    """Launched at the first field's time (18Z), about half the members' launch times
+    slip before it (launch-time sd 5 min); the winds there are the first field's, within
+    half the data's time step, so no member is flagged or left out of the dispersion."""
+    winds = gfs_winds()
+    first = winds.time_range_posix_s[0]
+    assert first == parse_time("2026-05-01T18:00:00Z")
+    ens = predict_ensemble(
+        Launch(38.0, -77.0, 0.0, "2026-05-01T18:00:00Z"), winds=winds, members=MEMBERS, seed=1
+    )
+    assert not np.any(np.asarray(ens.run.results.left_domain))
+    assert ens.dispersion.n_landed == MEMBERS
+    assert not any(w.startswith("members_left_domain") for w in ens.warnings)
+
+
 def test_too_many_members_outside_the_winds_is_an_error(capsys):
     with pytest.raises(ValueError, match=r"winds: \d+ of 300 members .* left the wind data"):
         near_edge(-67.8)

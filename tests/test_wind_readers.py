@@ -195,6 +195,24 @@ def test_dat_grid_node_values(dat_wind, dat_files):
     assert np.all(s.inside)
 
 
+def test_dat_time_edges_hold_the_end_fields_and_flag_beyond_half_a_step(dat_wind, dat_files):
+    """Before the first field and after the last the values are the end field's; a point
+    counts as inside up to half the data's time step (3 h here) beyond either end, as
+    far from a field as a mid-interval point inside, and outside after that."""
+    dt = dat_files[1].time_posix_s - dat_files[0].time_posix_s
+    last = dat_files[-1].time_posix_s - dat_wind.epoch_posix_s
+    f0 = dat_files[0]
+    lat, lon = np.full(5, f0.lat_deg[20]), np.full(5, f0.lon_deg[20])
+    alt = np.full(5, 10_000.0)
+    before = lookup(dat_wind, np.array([0.0, -0.49, -0.51, -1.0, -3.0]) * dt, lat, lon, alt)
+    after = lookup(dat_wind, last + np.array([0.0, 0.49, 0.51, 1.0, 3.0]) * dt, lat, lon, alt)
+    for s in (before, after):
+        assert list(np.asarray(s.inside)) == [True, True, False, False, False]
+        np.testing.assert_array_equal(s.u, np.full(5, s.u[0]))  # held at the end field
+        np.testing.assert_array_equal(s.v, np.full(5, s.v[0]))
+    assert before.u[0] != after.u[0]  # two different fields
+
+
 def test_dat_geostrophic_balance(dat_files):
     """500 hPa winds against the geostrophic wind of the 500 hPa height field.
 

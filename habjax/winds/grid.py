@@ -21,7 +21,8 @@ Extensions, continuous by construction:
   temperature (``p = p_end exp(-g0 dz / (R T_end))``); the same law continues beyond the
   resampled altitude range;
 * horizontally and in time, outside the domain, values are those of the nearest edge and
-  ``inside`` is False, so the engine can flag the member.
+  ``inside`` is False, so the engine can flag the member (in time only beyond half the
+  data's time step, :data:`TIME_EDGE_CELLS`).
 
 Axes of size 1 (a sounding has one column and one time) are used everywhere: a profile
 is "one column used everywhere" and never flags a member as outside.
@@ -52,15 +53,24 @@ class WindDataError(ValueError):
     """A wind file or array that cannot be used; the message names the source."""
 
 
-def _axis_cell(x: Array, x0: ArrayLike, dx: ArrayLike, n: int) -> tuple[Array, Array, Array]:
-    """Lower cell index, weight of the upper node, and whether ``x`` is inside the axis.
+#: Cells beyond the first and last time of a grid that still count as inside: a point
+#: there lies no farther from a field than a mid-interval point inside the data does.
+#: A launch slipped minutes before the forecast's first field is not a member lost.
+TIME_EDGE_CELLS = 0.5
+
+
+def _axis_cell(
+    x: Array, x0: ArrayLike, dx: ArrayLike, n: int, edge: float = 0.0
+) -> tuple[Array, Array, Array]:
+    """Lower cell index, weight of the upper node, and whether ``x`` is inside the axis
+    (or within ``edge`` cells beyond an end; the values there are the end's).
 
     ``n`` is static (an array shape); size-1 axes return index 0, weight 0, inside.
     """
     if n == 1:
         return jnp.zeros((), jnp.int32), jnp.zeros((), x.dtype), jnp.ones((), bool)
     f = (x - x0) / dx
-    tol = 1e-6 * n
+    tol = 1e-6 * n + edge
     inside = (f >= -tol) & (f <= (n - 1) + tol)
     fc = jnp.clip(f, 0.0, float(n - 1))
     i0 = jnp.minimum(jnp.floor(fc), float(n - 2))
@@ -189,7 +199,7 @@ class GridWind(WindField):
         lat = jnp.asarray(lat_deg, dtype)
         lon = jnp.asarray(lon_deg, dtype)
         z = jnp.asarray(alt_m, dtype)
-        it, wt, in_t = _axis_cell(t, self.t0_s, self.dt_s, nt)
+        it, wt, in_t = _axis_cell(t, self.t0_s, self.dt_s, nt, TIME_EDGE_CELLS)
         iz, wz, _ = _axis_cell(z, self.z0_m, self.dz_m, nz)
         iy, wy, in_y = _axis_cell(lat, self.lat0_deg, self.dlat_deg, ny)
         if nx == 1:
