@@ -570,7 +570,8 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
     behind the batch's test (``lax.cond``), so the whole batch stops at the step where
     at most ``M = ceil(N / COMPACT_FRACTION)`` members fly, not at its block's end (8
     steps of everyone a phase on average), and XLA:CPU runs the step faster inside the
-    conditional. Those M (a padded static buffer; none under ``2 * COMPACT_FRACTION``)
+    conditional; the test also counts the steps flown, so a flight meets simulate's step
+    bound at the same step. Those M (a padded static buffer; none under ``2 * COMPACT_FRACTION``)
     are gathered, finished on their own (on a terrain both passes again) and scattered
     back. A trajectory or a fixed-length loop is the plain vmap.
     """
@@ -586,15 +587,16 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
             e = ps.env_of(flying(c[0], p), c[0].lat_deg, c[0].lon_deg)
             unit = lambda x: jax.vmap(lambda a, q: ps.unit(a, q, e, cfg))(x, p)
 
-            def gated(x: State, _: None) -> tuple[State, Array]:  # see the docstring
-                go = more(flying(x, p))
+            def gated(x: State, i: Array) -> tuple[State, Array]:  # see the docstring
+                go = more(flying(x, p)) & (c[1] + i < bound)
                 return lax.cond(go, unit, lambda y: y, x), go.astype(jnp.int32)
 
             x = jax.vmap(lambda a, q: ps.start(a, q, e, cfg))(c[0], p)
-            x, went = lax.scan(gated, x, None, length=ps.units)
+            x, went = lax.scan(gated, x, jnp.arange(ps.units, dtype=jnp.int32))
             return x, c[1] + jnp.sum(went, dtype=jnp.int32)
 
-        cond = lambda c: (c[1] < ps.n_blocks * ps.units) & more(flying(c[0], p))
+        bound = ps.n_blocks * ps.units  # simulate's step bound, counted in units flown
+        cond = lambda c: (c[1] < bound) & more(flying(c[0], p))
         return lax.while_loop(cond, run, (s, k))
 
     # Every pass on the whole batch while more than M fly (on a terrain the first pass's

@@ -287,6 +287,30 @@ def test_simulate_batch_tail_keeps_the_time_bound():
         np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=0, atol=1e-9)
 
 
+def test_simulate_batch_keeps_simulate_s_step_bound():
+    """A static step bound (``cfg.max_flight_time_s``) below the slowest member's flight,
+    the runtime time bound far above it: ``vmap(simulate)`` cuts that member after its
+    last block of steps. The batch runner's gated blocks end part-way, so it counts the
+    steps flown and gates each step on that count: the same cut, to the step (counting
+    blocks cut it up to a block early; gating on blocks alone, up to a block late)."""
+    from habjax.integrate import _BLOCK_STEPS, simulate_batch
+
+    n, dt = 64, 30.0
+    b = build(Launch(52.0, 0.0, 0.0, T0), Flight(), SeedProfileWind(), dt_s=dt)
+    ps = _members(b.params, n)
+    t = np.sort(np.asarray(eqx.filter_jit(simulate_batch)(ps, b.env, b.cfg).flight_time_s))
+    steps = _BLOCK_STEPS * int(t[-1] // (_BLOCK_STEPS * dt))  # a block bound below it
+    assert t[-2] < steps * dt - dt  # one member is cut, in the compacted tail
+    cfg = dataclasses.replace(b.cfg, max_flight_time_s=(steps - 3) * dt)  # n_steps: steps
+    assert cfg.n_steps == steps and float(b.params.max_flight_time_s) > t[-1]
+    ref = eqx.filter_jit(jax.vmap(simulate, in_axes=(0, None, None)))(ps, b.env, cfg)
+    got = eqx.filter_jit(simulate_batch)(ps, b.env, cfg)
+    assert np.asarray(ref.landed).sum() == n - 1 == np.asarray(got.landed).sum()
+    np.testing.assert_allclose(got.flight_time_s, ref.flight_time_s, rtol=0, atol=1e-6)
+    for name in ("land_lat_deg", "land_lon_deg", "land_alt_m"):
+        np.testing.assert_allclose(getattr(got, name), getattr(ref, name), rtol=0, atol=1e-9)
+
+
 def test_no_recompilation_for_new_values():
     traces = []
 
