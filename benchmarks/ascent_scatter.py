@@ -1,4 +1,5 @@
-"""How much of a held-out flight's ascent-rate error the logged fill alone explains.
+"""How much of a held-out flight's ascent-rate error the logged fill alone explains, and
+how likely issue 15's ascent and burst goals are even for a predictor with no other error.
 
 Run from the repository root after ``benchmarks/validate_flights.py``:
 ``python benchmarks/ascent_scatter.py [--fold EOSS-322]`` (a few minutes: no fit, it
@@ -19,6 +20,14 @@ reads the leave-one-out vehicles of ``benchmarks/results/validate_flights.json``
    that fold flown forward by the engine (``integrate.simulate``, its own ascent winds,
    the fold's drag law, its fitted fill, CdA and burst diameter): its ascent rate
    against the observed one.
+
+3. The goals at best. A predictor whose only error is one irreducible scatter: the
+   ascent's, the held-out fill's (its fold's Student-t predictive, times the ascent
+   sensitivity of part 1); the burst altitude's, the normal burst diameter's (its fold's
+   Student-t predictive of the log ratio, times ``dz / d ln D`` at the observed burst:
+   a burst at ambient temperature has ``ln D = (ln T - ln p) / 3 + const``, US76).
+   Printed: each flight's chance to fall within the goal (ascent 5 %, burst 0.5 km on
+   the normal bursts) and the chance that every flight does.
 
 Writes ``benchmarks/results/ascent_scatter.json`` and prints the tables.
 """
@@ -48,6 +57,7 @@ from habjax import drag, fit, learned  # noqa: E402
 from habjax.integrate import simulate  # noqa: E402
 
 RESULTS = vf.REPO / "benchmarks" / "results" / "ascent_scatter.json"
+ASCENT_GOAL_FRAC, BURST_GOAL_M = 0.05, 500.0  # issue 15's goals
 
 
 def held_out_fill_errors(loo: dict[str, Any]) -> dict[str, dict[str, float]]:
@@ -77,6 +87,41 @@ def held_out_fill_errors(loo: dict[str, Any]) -> dict[str, dict[str, float]]:
             "vehicle_ascent_error_frac": rec["vehicle"]["ascent_rate_m_s"]["error_frac"],
         }
     return out
+
+
+def goals_at_best(loo: dict[str, Any], part1: dict[str, dict[str, float]]) -> dict[str, Any]:
+    """Part 3 of the module docstring."""
+    from scipy import stats
+
+    from habjax.balloon import us76_air
+
+    def ln_d(z: float) -> float:  # a burst at ambient temperature, up to a constant
+        t, p, _, _ = us76_air(np.asarray(z, float))
+        return (math.log(float(t)) - math.log(float(p))) / 3.0
+
+    ascent, burst = {}, {}
+    for j, rec in loo.items():
+        veh = learned.LearnedVehicle.from_json(rec["learned_vehicle"])
+        phi = part1[j]["free_lift_fraction"]
+        sd = part1[j]["ascent_sensitivity"] * veh.fill.predictive_sd(phi)
+        ascent[j] = float(2.0 * stats.t.cdf(ASCENT_GOAL_FRAC / sd, veh.fill.dof) - 1.0)
+        if rec["early_burst"]:
+            continue
+        b = veh.burst
+        z = rec["observed"]["burst_alt_m"]
+        dz_dln_d = 200.0 / (ln_d(z + 100.0) - ln_d(z - 100.0))
+        sd_m = dz_dln_d * b.sd * math.sqrt(1.0 + 1.0 / b.n_eff)
+        burst[j] = {
+            "dz_dln_diameter_m": dz_dln_d,
+            "sd_m": sd_m,
+            "p_within": float(2.0 * stats.t.cdf(BURST_GOAL_M / sd_m, b.dof) - 1.0),
+        }
+    return {
+        "ascent_p_within": ascent,
+        "ascent_p_all": float(np.prod(list(ascent.values()))),
+        "burst": burst,
+        "burst_p_all": float(np.prod([r["p_within"] for r in burst.values()])),
+    }
 
 
 def forward_at_own_values(loo: dict[str, Any], fold: str) -> dict[str, dict[str, float]]:
@@ -144,11 +189,26 @@ def main() -> None:
         f"{summary['rms_z']:.2f}, ascent error from the fill alone "
         f"{100 * summary['rms_ascent_error_from_fill_frac']:.1f} %"
     )
+    best = goals_at_best(loo, part1)
+    for j, pa in best["ascent_p_within"].items():
+        b = best["burst"].get(j)
+        tail = (
+            f"burst sd {b['sd_m'] / 1e3:.2f} km (dz/dlnD {b['dz_dln_diameter_m'] / 1e3:.1f} km),"
+            f" P(within 0.5 km) {b['p_within']:.2f}"
+            if b
+            else "early burst"
+        )
+        print(f"at best, {j}: P(ascent within 5 %) {pa:.2f}; {tail}")
+    print(
+        f"at best, every flight: P(ascent within 5 %) {best['ascent_p_all']:.3f}; "
+        f"P(every normal burst within 0.5 km) {best['burst_p_all']:.1e}"
+    )
     out: dict[str, Any] = {
         "command": "python benchmarks/ascent_scatter.py"
         + (" --no-forward" if args.no_forward else f" --fold {args.fold}"),
         "held_out_fill": part1,
         "summary": summary,
+        "goals_at_best": best,
     }
     if not args.no_forward:
         part2 = forward_at_own_values(loo, args.fold)
