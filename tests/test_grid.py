@@ -79,11 +79,12 @@ def test_continuity_in_every_axis_and_across_the_seam():
     b = _lookup(g, 1800.0, 35.3, np.array([350.0, 190.0, 179.9]), 4000.0)
     np.testing.assert_allclose(np.asarray(a.u), np.asarray(b.u), atol=1e-10)
     assert np.all(np.asarray(a.inside))
-    t = np.linspace(-100.0, 7300.0, 3001)
+    t = np.linspace(-2000.0, 9200.0, 3001)
     s = _lookup(g, t, 35.3, 10.0, 4000.0)
     assert np.abs(np.diff(np.asarray(s.u))).max() <= 0.5 / 3600.0 * (t[1] - t[0]) * 1.01
+    # Inside up to half the 1 h time step beyond the first and last fields (TIME_EDGE_CELLS).
     inside = np.asarray(s.inside)
-    assert not inside[0] and not inside[-1] and inside[(t >= 0) & (t <= 7200)].all()
+    np.testing.assert_array_equal(inside, (t >= -1800.0) & (t <= 9000.0))
 
 
 def test_antimeridian_regional_grid_and_domain_flags():
