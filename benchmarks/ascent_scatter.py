@@ -49,11 +49,13 @@ jax.config.update("jax_enable_x64", True)
 import equinox as eqx  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
+from scipy import stats  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 import validate_flights as vf  # noqa: E402
 
 from habjax import drag, fit, learned  # noqa: E402
+from habjax.balloon import us76_air  # noqa: E402
 from habjax.integrate import simulate  # noqa: E402
 
 RESULTS = vf.REPO / "benchmarks" / "results" / "ascent_scatter.json"
@@ -91,9 +93,6 @@ def held_out_fill_errors(loo: dict[str, Any]) -> dict[str, dict[str, float]]:
 
 def goals_at_best(loo: dict[str, Any], part1: dict[str, dict[str, float]]) -> dict[str, Any]:
     """Part 3 of the module docstring."""
-    from scipy import stats
-
-    from habjax.balloon import us76_air
 
     def ln_d(z: float) -> float:  # a burst at ambient temperature, up to a constant
         t, p, _, _ = us76_air(np.asarray(z, float))

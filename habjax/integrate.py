@@ -583,6 +583,8 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
     flying = jax.vmap(lambda s, p: (s.phase < LANDED) & (s.t_s < p.max_flight_time_s))
 
     def loop(s: State, p: Params, k: Array, ps: Pass, more: Any) -> tuple[State, Array]:
+        bound = ps.n_blocks * ps.units  # simulate's step bound, counted in units flown
+
         def run(c: tuple[State, Array]) -> tuple[State, Array]:
             e = ps.env_of(flying(c[0], p), c[0].lat_deg, c[0].lon_deg)
             unit = lambda x: jax.vmap(lambda a, q: ps.unit(a, q, e, cfg))(x, p)
@@ -595,7 +597,6 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
             x, went = lax.scan(gated, x, jnp.arange(ps.units, dtype=jnp.int32))
             return x, c[1] + jnp.sum(went, dtype=jnp.int32)
 
-        bound = ps.n_blocks * ps.units  # simulate's step bound, counted in units flown
         cond = lambda c: (c[1] < bound) & more(flying(c[0], p))
         return lax.while_loop(cond, run, (s, k))
 
