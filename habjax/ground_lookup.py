@@ -37,6 +37,11 @@ step's line, each a DEM-chain lookup), in a rolled loop with every lookup of the
 inside it: unrolled, each iteration's corner gathers recomputed every earlier
 iteration's arithmetic.
 
+Every lookup of a flight reads a void-free chain (a DEM and its forecast-orog fallback)
+as one :class:`~habjax.terrain.grid.ChainLookup` (:func:`with_ground_bound`, once per
+flight): the covering grid is chosen from the points' arithmetic, then four corner
+gathers, not four per grid of the chain; the same heights bitwise.
+
 Measured by ``benchmarks/bench_terrain.py`` (10^4 members in one chunk, dt 60 s,
 21 rounds): the terrain chunk 1.03-1.19x the flat one per member-step (median 1.11,
 sixteen runs, 2026-12-17 06:03-06:10 UTC, load 1-1.7), both ~20 % faster than with
@@ -73,6 +78,7 @@ __all__ = [
     "hold_box",
     "land_block",
     "settle_landing",
+    "with_ground_bound",
 ]
 
 _BLOCKS = 32  # block maxima per axis and grid (at most _BLOCKS^2 values each)
@@ -156,6 +162,22 @@ def ground_bound(ground_fn: object) -> GroundBound | None:
     for b in blocks:
         top = jnp.maximum(top, jnp.max(b[4]))
     return GroundBound(top, tuple(blocks), floor)
+
+
+def with_ground_bound(env: Env) -> Env:
+    """The engine's env for one flight (once, outside the time loop; unbatched under
+    vmap): the ground's :class:`GroundBound`, so the step looks the ground up only near
+    it, and a void-free DEM chain as one :class:`~habjax.terrain.grid.ChainLookup` (the
+    same heights, four corner gathers a point instead of four per grid)."""
+    from habjax.terrain.grid import chain_lookup
+
+    if env.ground_fn is not None and env.ground_bound is None:
+        bound = ground_bound(env.ground_fn)
+        if bound is not None:
+            one = chain_lookup(env.ground_fn)
+            ground = env.ground_fn if one is None else one
+            return dataclasses.replace(env, ground_fn=ground, ground_bound=bound)
+    return env
 
 
 def ground_bound_m(ground_fn: object) -> Array | None:

@@ -49,11 +49,11 @@ from habjax.ground_lookup import (
     REACH_SPEED_M_S,
     HoldBox,
     NoLookup,
-    ground_bound,
     ground_when_near,
     hold_box,
     land_block,
     settle_landing,
+    with_ground_bound,
 )
 from habjax.motion import (
     RHO_SEA_LEVEL_KG_M3,
@@ -429,16 +429,6 @@ def run_steps(
     )
 
 
-def _with_ground_bound(env: Env) -> Env:
-    """Once, outside the loop (unbatched under vmap): the ground's bounds, so the step
-    looks the ground up only near it."""
-    if env.ground_fn is not None and env.ground_bound is None:
-        bound = ground_bound(env.ground_fn)
-        if bound is not None:
-            return dataclasses.replace(env, ground_bound=bound)
-    return env
-
-
 #: Steps per block of the second pass on a terrain (members from their bound to the ground).
 _SECOND_PASS_STEPS = 4
 
@@ -473,7 +463,7 @@ def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
     no lookup and no landing logic: the flat ground's step. Otherwise one pass, the
     ground's bounds (if any) cutting the lookups."""
     n_blocks = -(-cfg.n_steps // _BLOCK_STEPS)
-    env = _with_ground_bound(env)
+    env = with_ground_bound(env)
     bound = env.ground_bound
     if bound is None or not isinstance(vehicle, Rates):
         return [Pass(lambda *_: env, _start_block, step, _BLOCK_STEPS, n_blocks)]
@@ -515,6 +505,7 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
     differentiable) that keeps every ``save_every``-th state, so memory is
     N x (n_steps / save_every).
     """
+    env = with_ground_bound(env)
     if state0 is None:
         state0 = initial_state(params, env, cfg)
     n_steps = cfg.n_steps
@@ -523,7 +514,6 @@ def simulate(params: Params, env: Env, cfg: Config, state0: State | None = None)
         return step(s, params, env, cfg), None
 
     if cfg.save_every > 0 or not cfg.early_exit:
-        env = _with_ground_bound(env)
         k = max(cfg.save_every, 1)
         n_blocks = -(-n_steps // k)
 
@@ -577,6 +567,7 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
     """
     if cfg.save_every > 0 or not cfg.early_exit:
         return jax.vmap(lambda p: simulate(p, env, cfg))(params)
+    env = with_ground_bound(env)  # once, before its passes and its landing search
     n = params.launch_lat_deg.shape[0]
     compact = n >= 2 * COMPACT_FRACTION
     m = -(-n // COMPACT_FRACTION) if compact else 0

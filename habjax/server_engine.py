@@ -41,7 +41,7 @@ from jax import lax
 from jax.flatten_util import ravel_pytree
 
 from habjax.geodesy import displace
-from habjax.ground_lookup import ground_bound
+from habjax.ground_lookup import with_ground_bound
 from habjax.integrate import initial_state, run_steps, settle_landing
 from habjax.state import ASCENT, DESCENT, FLOAT, LANDED, Config, Env, Params, State
 from habjax.vehicle import FloatRates, Rates, Vehicle
@@ -303,8 +303,9 @@ class BatchEngine:
             for p in ("standard", "float")
         }
         self.cfgs["reverse"] = self.cfgs["standard"]
-        # The ground's bounds, once: the step looks the terrain up only near it.
-        self.env = Env(winds, ground_fn, ground_bound(ground_fn))
+        # The ground's bounds and one lookup for its chain, once: the step looks the
+        # terrain up only near it (habjax.ground_lookup.with_ground_bound).
+        self.env = with_ground_bound(Env(winds, ground_fn))
         self.dtype = np.dtype(jnp.result_type(float))
         self.compiles = 0  # traces of the batched programs (each one is a compilation)
         self.chunk_steps = int(chunk_steps)

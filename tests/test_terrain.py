@@ -171,6 +171,54 @@ def test_global_lookup_is_bilinear_across_the_seam(gfs_orog, jb):
     assert float(t(lat0, jnp.float32(jb["lon"][0]))) == pytest.approx(jb["z"][100, 0], abs=1.0)
 
 
+def test_chain_lookup_is_the_chain_bitwise(dem_dir, jb, gfs_orog):
+    """The engine's one-lookup chain (``habjax.terrain.grid.ChainLookup``: every grid's
+    heights in one array, the covering grid chosen before four corner gathers, not four
+    per grid) gives the Terrain chain's heights bitwise, in float64 and float32: inside
+    the DEMs, on their edges and nodes, a few ulps outside them, in the fallback (the
+    global orog, across its seam and at the poles) and outside every grid. A chain with
+    voids, or one that ends on another function, keeps its own lookup (None)."""
+    import jax
+
+    from habjax.terrain import terrain_from_grid
+    from habjax.terrain.grid import ChainLookup, chain_lookup
+
+    alone = terrain_from_grid(jb["lat"], jb["lon"], jb["z"], outside_m=-5.0)
+    chains = [
+        load_terrain(dem_dir / "jacksboro.tif", fallback=gfs_orog),
+        load_terrain(dem_dir / "topobathy.tif", fallback=gfs_orog),
+        gfs_orog,
+        alone,
+    ]
+    rng = np.random.default_rng(11)
+    for t in chains:
+        one = chain_lookup(t)
+        assert isinstance(one, ChainLookup)
+        s, w, n, e = t.bounds
+        edge_lat = [s, n, s, n, 0.5 * (s + n), 90.0, -90.0, 45.0, 45.0]
+        edge_lon = [w, e, e, w, np.nextafter(w, -180.0), 0.0, 10.0, -1e-9, 359.9999]
+        node_lat = s + float(t.dlat_deg) * rng.integers(0, t.shape[0], 50)
+        node_lon = w + float(t.dlon_deg) * rng.integers(0, t.shape[1], 50)
+        lat = np.r_[
+            rng.uniform(s - 0.5, n + 0.5, 20000), edge_lat, node_lat, rng.uniform(-90, 90, 500)
+        ]
+        lon = np.r_[
+            rng.uniform(w - 0.5, e + 0.5, 20000), edge_lon, node_lon, rng.uniform(-180, 180, 500)
+        ]
+        for dtype in (jnp.float64, jnp.float32):
+            a, b = jnp.asarray(lat, dtype), jnp.asarray(lon, dtype)
+            want = jax.jit(jax.vmap(t))(a, b)
+            got = jax.jit(jax.vmap(one))(a, b)
+            assert got.dtype == want.dtype == dtype
+            np.testing.assert_array_equal(np.asarray(got), np.asarray(want), t.name)
+    assert float(alone(jnp.asarray(0.0), jnp.asarray(0.0))) == -5.0
+    voids = load_terrain(
+        dem_dir / "N36W085.hgt", bbox=(36.3, -84.6, 36.8, -84.0), fallback=gfs_orog
+    )
+    assert not voids.void_free and chain_lookup(voids) is None
+    assert chain_lookup(lambda lat, lon: lat) is None and chain_lookup(None) is None
+
+
 def test_mosaic_prefers_the_finest_and_window_is_small(dem_dir, jb):
     """The directory mosaic: the 3" sources over Jacksboro, the 2' one over the coast,
     and only the box's nodes in memory."""
@@ -431,6 +479,32 @@ def test_ground_lookup_skipped_far_above_gives_the_same_ensemble(gfs, jb_terrain
             np.testing.assert_allclose(getattr(gated, field), getattr(each, field), atol=1e-8)
         np.testing.assert_allclose(gated.land_alt_m, each.land_alt_m, atol=1e-2)
     assert min(landing_steps) <= 4 and len(set(landing_steps)) >= 8
+
+
+def test_engine_lands_on_the_chain_lookup_as_on_the_chain(gfs, jb_terrain):
+    """The engine flies on the one-lookup chain (``with_ground_bound``, once per flight,
+    also the server's) and lands where the same flights on the Terrain chain's own
+    lookup land, bitwise (a 256-member ensemble in the Jacksboro hills)."""
+    import dataclasses
+
+    from habjax import ensemble
+    from habjax.ground_lookup import ground_bound, with_ground_bound
+    from habjax.server_engine import BatchEngine
+    from habjax.state import Env
+    from habjax.terrain.grid import ChainLookup
+
+    b = build(Launch(*JB_LAUNCH, 300.0, T0), JB_FLIGHT, gfs, dt_s=60.0, ground_fn=jb_terrain)
+    assert isinstance(with_ground_bound(b.env).ground_fn, ChainLookup)
+    assert isinstance(BatchEngine(gfs, ground_fn=jb_terrain).env.ground_fn, ChainLookup)
+    assert with_ground_bound(Env(gfs)).ground_fn is None
+    # A bound already set: with_ground_bound leaves the env as it is (the chain's lookup).
+    own = dataclasses.replace(b.env, ground_bound=ground_bound(jb_terrain))
+    assert with_ground_bound(own).ground_fn is jb_terrain
+    run = lambda env: ensemble.run_ensemble(b.params, env, b.cfg, 256, key=4, chunk_size=256)
+    one, chain = run(b.env).results, run(own).results
+    assert bool(np.all(one.landed))
+    for field in ("land_t_s", "land_lat_deg", "land_lon_deg", "land_alt_m", "flight_time_s"):
+        np.testing.assert_array_equal(getattr(one, field), getattr(chain, field), field)
 
 
 def test_land_block_lands_where_a_lookup_at_every_step_does(gfs, jb_terrain):

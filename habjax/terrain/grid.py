@@ -14,6 +14,9 @@ ETOPO 2022 and GEBCO, which the forecasts' geopotential heights also refer to).
   terrain's (a coarser grid, e.g. the forecast's own ``orog``), else ``outside_m``.
   :meth:`Terrain.covers` says, host side, which points the fine grid covered, so every
   output can flag a landing on the fallback.
+* The engine reads a chain without voids as one :class:`ChainLookup` (every grid's
+  heights in one array: four corner gathers a point, whichever grid answers), which
+  gives the chain's heights bitwise.
 * Heights are stored as float32 (a DEM is quantised to metres or decimetres); the
   interpolation runs in the query's precision. Only the flight's box is held in memory:
   :func:`habjax.terrain.load_terrain` reads that window from files that stay on disk.
@@ -32,7 +35,7 @@ from jax.typing import ArrayLike
 
 from habjax.terrain.errors import TerrainError
 
-__all__ = ["Terrain", "TerrainError", "terrain_from_grid"]
+__all__ = ["ChainLookup", "Terrain", "TerrainError", "chain_lookup", "terrain_from_grid"]
 
 _SNAP = 1e-4  # fraction of a cell treated as on the node [-]
 
@@ -61,6 +64,9 @@ class Terrain(eqx.Module):
         outside_m: the height [m] outside every grid of the chain.
         name: what this grid is (``"DEM N36W085.hgt"``, ``"GFS orog"``), for outputs.
         global_lon: the grid wraps in longitude (the last column joins the first).
+        void_free: the heights have no void (NaN), as :func:`terrain_from_grid` found
+            them (False, the default, when unknown): the engine may then read the chain
+            as one :class:`ChainLookup`.
     """
 
     heights_m: Array
@@ -72,6 +78,7 @@ class Terrain(eqx.Module):
     outside_m: float = eqx.field(static=True, default=0.0)
     name: str = eqx.field(static=True, default="terrain")
     global_lon: bool = eqx.field(static=True, default=False)
+    void_free: bool = eqx.field(static=True, default=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -91,34 +98,17 @@ class Terrain(eqx.Module):
 
     def _lookup(self, lat_deg: Array, lon_deg: Array) -> tuple[Array, Array]:
         """Bilinear height and whether the grid covered the point (no void)."""
-        n, m = self.shape
-        dtype = jnp.result_type(lat_deg, lon_deg, float)
-        y = (lat_deg - self.lat0_deg.astype(dtype)) / self.dlat_deg.astype(dtype)
-        x = _mod_360(lon_deg - self.lon0_deg.astype(dtype)) / self.dlon_deg.astype(dtype)
-        i = jnp.clip(jnp.floor(y), 0, n - 2).astype(jnp.int32)
-        fy = jnp.clip(y - i, 0.0, 1.0)
-        if self.global_lon:
-            j = jnp.clip(jnp.floor(x), 0, m - 1).astype(jnp.int32)
-            inside_x = jnp.ones_like(x, bool)
-        else:
-            j = jnp.clip(jnp.floor(x), 0, m - 2).astype(jnp.int32)
-            inside_x = x <= m - 1 + _SNAP
-        fx = jnp.clip(x - j, 0.0, 1.0)
+        grid = (self.lat0_deg, self.dlat_deg, self.lon0_deg, self.dlon_deg)
+        i, j, j1, fy, fx, inside = _cell(lat_deg, lon_deg, grid, *self.shape, self.global_lon)
+        dtype = fy.dtype
         # Four corner gathers: under vmap four scalar gathers, about 3x cheaper on CPU
         # than one gather of the 2x2 block (DEM + orog chain: 10 against 33 ns per point,
         # 10^4 points, load 9, 2026-12-16), and the same values.
         h = self.heights_m
-        j1 = jnp.where(j + 1 >= m, 0, j + 1) if self.global_lon else j + 1
         h00, h01 = h[i, j].astype(dtype), h[i, j1].astype(dtype)
         h10, h11 = h[i + 1, j].astype(dtype), h[i + 1, j1].astype(dtype)
-        # A node next to a void (or the grid's edge) keeps its own value: a zero weight
-        # must not let the NaN through (within _SNAP of a cell, about 1 cm at 3").
-        blend = lambda a, b, w: jnp.where(
-            w < _SNAP, a, jnp.where(w > 1.0 - _SNAP, b, (1.0 - w) * a + w * b)
-        )
-        val = blend(blend(h00, h01, fx), blend(h10, h11, fx), fy)
-        ok = (y >= -_SNAP) & (y <= n - 1 + _SNAP) & inside_x & ~jnp.isnan(val)
-        return val, ok
+        val = _bilinear(h00, h01, h10, h11, fx, fy)
+        return val, inside & ~jnp.isnan(val)
 
     def __call__(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> Array:
         """Height [m] at the point(s) (any broadcastable shapes; jit- and vmap-able)."""
@@ -183,6 +173,107 @@ class Terrain(eqx.Module):
         else:
             text += f"; outside: {self.outside_m:g} m"
         return text
+
+
+def _cell(
+    lat_deg: Array, lon_deg: Array, grid: tuple[Array, ...], n: int, m: int, global_lon: bool
+) -> tuple[Array, ...]:
+    """The cell around the point of the ``n`` x ``m`` grid ``(lat0, dlat, lon0, dlon)``
+    [deg] (a :class:`Terrain`'s nodes): row ``i``, columns ``j``, ``j1`` (the east one,
+    wrapped on a global grid), the fractions ``fy``, ``fx`` in [0, 1], and whether the
+    point lies on the grid."""
+    lat0, dlat, lon0, dlon = grid
+    dtype = jnp.result_type(lat_deg, lon_deg, float)
+    y = (lat_deg - lat0.astype(dtype)) / dlat.astype(dtype)
+    x = _mod_360(lon_deg - lon0.astype(dtype)) / dlon.astype(dtype)
+    i = jnp.clip(jnp.floor(y), 0, n - 2).astype(jnp.int32)
+    fy = jnp.clip(y - i, 0.0, 1.0)
+    if global_lon:
+        j = jnp.clip(jnp.floor(x), 0, m - 1).astype(jnp.int32)
+        j1, inside_x = jnp.where(j + 1 >= m, 0, j + 1), jnp.ones_like(x, bool)
+    else:
+        j = jnp.clip(jnp.floor(x), 0, m - 2).astype(jnp.int32)
+        j1, inside_x = j + 1, x <= m - 1 + _SNAP
+    fx = jnp.clip(x - j, 0.0, 1.0)
+    inside = (y >= -_SNAP) & (y <= n - 1 + _SNAP) & inside_x
+    return i, j, j1, fy, fx, inside
+
+
+def _bilinear(h00: Array, h01: Array, h10: Array, h11: Array, fx: Array, fy: Array) -> Array:
+    """The bilinear height of a cell's corners (row, column) at the fractions ``fx``,
+    ``fy``. A node next to a void (or the grid's edge) keeps its own value: a zero
+    weight must not let the NaN through (within _SNAP of a cell, about 1 cm at 3")."""
+    blend = lambda a, b, w: jnp.where(
+        w < _SNAP, a, jnp.where(w > 1.0 - _SNAP, b, (1.0 - w) * a + w * b)
+    )
+    return blend(blend(h00, h01, fx), blend(h10, h11, fx), fy)
+
+
+class ChainLookup(eqx.Module):
+    """A void-free :class:`Terrain` chain as one lookup (:func:`chain_lookup`): every
+    grid's heights in one flat array, so a point costs four corner gathers whichever
+    grid answers, not four per grid of the chain (``Terrain.__call__`` computes each
+    grid's height and keeps the first that covers the point). The same values, bitwise
+    (tested): the cell of each grid as :class:`Terrain`'s, the first grid that covers
+    the point chosen before the gathers. The engine's ground on a terrain
+    (:func:`habjax.integrate.simulate`)."""
+
+    heights_m: Array  # (sum of n_lat * n_lon,) float32: each grid's nodes, row-major
+    grids: tuple[tuple[Array, Array, Array, Array], ...]  # (lat0, dlat, lon0, dlon) [deg]
+    offsets: tuple[int, ...] = eqx.field(static=True)  # where each grid's nodes start
+    shapes: tuple[tuple[int, int], ...] = eqx.field(static=True)
+    global_lon: tuple[bool, ...] = eqx.field(static=True)
+    outside_m: float = eqx.field(static=True, default=0.0)
+
+    def __call__(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> Array:
+        """Height [m] at the point(s), as the chain's ``Terrain.__call__``."""
+        lat = jnp.asarray(lat_deg)
+        lon = jnp.asarray(lon_deg)
+        dtype = jnp.result_type(lat, lon, float)
+        lat, lon = lat.astype(dtype), lon.astype(dtype)
+        if lat.ndim or lon.ndim:  # one point at a time, vmapped
+            lat, lon = jnp.broadcast_arrays(lat, lon)
+            return jax.vmap(self.__call__)(lat.ravel(), lon.ravel()).reshape(lat.shape)
+        pick: tuple[Array, ...] | None = None  # from the last grid to the first
+        every = zip(self.grids, self.offsets, self.shapes, self.global_lon, strict=True)
+        for grid, off, (n, m), wraps in list(every)[::-1]:
+            i, j, j1, fy, fx, inside = _cell(lat, lon, grid, n, m, wraps)
+            cell = (off + i * m + j, off + i * m + j1, jnp.int32(m), fx, fy)
+            if pick is None:
+                pick = (*cell, inside)
+            else:
+                new = (jnp.where(inside, a, b) for a, b in zip(cell, pick[:5], strict=True))
+                pick = (*new, inside | pick[5])
+        assert pick is not None
+        k0, k1, row, fx, fy, covered = pick  # row: the answering grid's row length
+        h = self.heights_m
+        h00, h01 = h[k0].astype(dtype), h[k1].astype(dtype)
+        h10, h11 = h[k0 + row].astype(dtype), h[k1 + row].astype(dtype)
+        val = _bilinear(h00, h01, h10, h11, fx, fy)
+        return jnp.where(covered, val, jnp.asarray(self.outside_m, dtype))
+
+
+def chain_lookup(ground_fn: object) -> ChainLookup | None:
+    """The :class:`ChainLookup` of a :class:`Terrain` chain whose grids have no voids
+    (``Terrain.void_free``, known when it was built), else None (voids need each grid's
+    own test, and other functions are left as they are). Traceable: one copy of the
+    heights, so run it once per flight, outside the time loop."""
+    grids, t = [], ground_fn
+    while isinstance(t, Terrain) and t.void_free:
+        grids.append(t)
+        t = t.fallback
+    sizes = [g.shape[0] * g.shape[1] for g in grids]
+    if t is not None or not grids or sum(sizes) >= 2**31 - 1:
+        return None
+    flat = [jnp.ravel(jnp.asarray(g.heights_m, jnp.float32)) for g in grids]
+    return ChainLookup(
+        heights_m=jnp.concatenate(flat),
+        grids=tuple((g.lat0_deg, g.dlat_deg, g.lon0_deg, g.dlon_deg) for g in grids),
+        offsets=tuple(int(x) for x in np.cumsum([0, *sizes[:-1]])),
+        shapes=tuple(g.shape for g in grids),
+        global_lon=tuple(g.global_lon for g in grids),
+        outside_m=grids[-1].outside_m,
+    )
 
 
 @eqx.filter_jit
@@ -262,4 +353,5 @@ def terrain_from_grid(
         outside_m=float(outside_m),
         name=name,
         global_lon=bool(global_lon),
+        void_free=not bool(np.isnan(h).any()),
     )
