@@ -429,8 +429,11 @@ def run_steps(
     )
 
 
-#: Steps per block of the second pass on a terrain (members from their bound to the ground).
-_SECOND_PASS_STEPS = 4
+#: Steps per block of the second pass on a terrain (members from their bound to the ground):
+#: 4 on the whole batch (one block lands ~99.5 %), 3 in simulate_batch's tail (its last
+#: members need 4-6 steps: two blocks of 3 are 2 steps fewer than two of 4; the landings
+#: are the same, bitwise).
+_SECOND_PASS_STEPS, _TAIL_SECOND_PASS_STEPS = 4, 3
 
 
 class Pass(NamedTuple):
@@ -445,8 +448,10 @@ class Pass(NamedTuple):
     n_blocks: int
 
 
-def _land_unit(s: State, params: Params, env: Env, cfg: Config) -> State:
-    return land_block(_step, s, params, env, cfg, _SECOND_PASS_STEPS)
+def _land_unit(
+    s: State, params: Params, env: Env, cfg: Config, k: int = _SECOND_PASS_STEPS
+) -> State:
+    return land_block(_step, s, params, env, cfg, k)
 
 
 def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
@@ -562,8 +567,8 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
     steps of everyone a phase on average), and XLA:CPU runs the step faster inside the
     conditional; the test also counts the steps flown, so a flight meets simulate's step
     bound at the same step. Those M (a padded static buffer; none under ``2 * COMPACT_FRACTION``)
-    are gathered, finished on their own (on a terrain both passes again) and scattered
-    back. A trajectory or a fixed-length loop is the plain vmap.
+    are gathered, finished on their own (on a terrain both passes again, the second in
+    blocks of :data:`_TAIL_SECOND_PASS_STEPS`) and scattered back. A trajectory or a fixed-length loop is the plain vmap.
     """
     if cfg.save_every > 0 or not cfg.early_exit:
         return jax.vmap(lambda p: simulate(p, env, cfg))(params)
@@ -603,7 +608,9 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
         idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
         take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
         sub, sub_params = jax.tree.map(take, state), jax.tree.map(take, params)
+        tail = lambda s, p, e, c: _land_unit(s, p, e, c, _TAIL_SECOND_PASS_STEPS)
         for ps, k in zip(passes, flown, strict=True):
+            ps = ps._replace(unit=tail) if ps.unit is _land_unit else ps
             sub, _ = loop(_release(sub), sub_params, k, ps, jnp.any)
         state = jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
     finish = lambda s, p: _result(settle_landing(s, p, env, cfg), p, None)

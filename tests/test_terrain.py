@@ -507,12 +507,13 @@ def test_engine_lands_on_the_chain_lookup_as_on_the_chain(gfs, jb_terrain):
         np.testing.assert_array_equal(getattr(one, field), getattr(chain, field), field)
 
 
-def test_land_block_lands_where_a_lookup_at_every_step_does(gfs, jb_terrain):
-    """The second pass's block (``habjax.ground_lookup.land_block``): its steps look no
-    ground up, then the ground under their end points is looked up at once. A member
-    that met the ground ends as the steps with a lookup at every step leave it (the
-    landing step whole, its start in ``events``, the same time, point and flags); one
-    that did not is the plain steps' member."""
+@pytest.mark.parametrize("k", [4, 3])
+def test_land_block_lands_where_a_lookup_at_every_step_does(gfs, jb_terrain, k):
+    """The second pass's block (``habjax.ground_lookup.land_block``; 4 steps on the whole
+    batch, 3 in its tail): its steps look no ground up, then the ground under their end
+    points is looked up at once. A member that met the ground ends as the steps with a
+    lookup at every step leave it (the landing step whole, its start in ``events``, the
+    same time, point and flags); one that did not is the plain steps' member."""
     import dataclasses
 
     import jax
@@ -531,11 +532,11 @@ def test_land_block_lands_where_a_lookup_at_every_step_does(gfs, jb_terrain):
         each = dataclasses.replace(b.env, ground_fn=plain_fn)  # no bound: a lookup every step
 
         def steps(s, e=each, p=p, cfg=cfg):
-            for _ in range(4):
+            for _ in range(k):
                 s = integrate.step(s, p, e, cfg)
             return s
 
-        got = jax.jit(lambda s, p=p, e=free, cfg=cfg: land_block(integrate._step, s, p, e, cfg, 4))(
+        got = jax.jit(lambda s, p=p, e=free, cfg=cfg: land_block(integrate._step, s, p, e, cfg, k))(
             s0
         )
         want = jax.jit(steps)(s0)
