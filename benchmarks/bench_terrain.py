@@ -17,8 +17,9 @@ both cases up to the landing height. Also the bare lookup: ``jax.vmap(terrain)``
 
 The measurement runs ``--processes`` times in each threading mode, alternating: XLA's
 default (each kernel split over the cores) and one thread per kernel
-(``--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1``: the work itself,
-without the fork/join of every kernel over two shared vCPUs). Each process compiles its
+(``--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1``, the process
+pinned to one CPU where the OS allows: the work itself, without the fork/join of every
+kernel over two shared vCPUs). Each process compiles its
 own programs, and on this VM the same tree reads a few per cent apart from one process
 to the next (buffer layout, scheduling), so the headline is the median over the
 processes of the rounds' ratio, per mode.
@@ -75,6 +76,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"shared data not found: {DATA}", file=sys.stderr)
         return 2
     if args.child:
+        if os.environ.get("_BENCH_TERRAIN_PIN") and hasattr(os, "sched_setaffinity"):
+            os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})  # before jax starts
         print("RESULT " + json.dumps(measure(args.members, args.repeats)))
         return 0
     modes = list(MODES) if args.threads == "both" else [args.threads]
@@ -84,6 +87,8 @@ def main(argv: list[str] | None = None) -> int:
         for mode in modes if i % 2 == 0 else modes[::-1]:
             env = os.environ.copy()
             env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {MODES[mode]}".strip()
+            if mode == "one_thread":
+                env["_BENCH_TERRAIN_PIN"] = "1"
             cmd = [sys.executable, __file__, "--child", "--members", str(args.members)]
             cmd += ["--repeats", str(args.repeats)]
             proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
@@ -237,6 +242,7 @@ def measure(members: int, repeats: int) -> dict:
         "dt_s": dt,
         "repeats": repeats,
         "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "cpus_used": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
         "order": "interleaved: flat, terrain, then terrain, flat, alternating",
         "dem": dem.describe(),
         "flat": f,
