@@ -17,10 +17,11 @@ constant-rate flight on a terrain in two passes:
    the box, waits (phase ``HELD``), decided on each step's new state and carried in
    its phase, so the step's freeze mask stays the plain one.
 2. The waiting members, all near their ground at once, fly on in 4-step blocks
-   (:func:`land_block`; one block lands 99.5 % of ``bench_terrain.py``'s members): the
-   steps look no ground up either, and after each block the ground under every step's
-   end point is looked up at once, on points the block's scan has written out (inside
-   the step each corner gather recomputed the step's geodesy).
+   (:func:`land_block`; one block lands 99.5 % of ``bench_terrain.py``'s members; 3-step
+   blocks in the batch runner's tail): the steps look no ground up either, and after
+   each block the ground under every step's end point is looked up at once, on points
+   the block's scan has written out (inside the step each corner gather recomputed the
+   step's geodesy).
 
 Each member's steps are the same arithmetic as with a lookup at every step (a step that
 cannot reach the ground cannot land), so landings are those of the one-pass loop
@@ -42,11 +43,11 @@ as one :class:`~habjax.terrain.grid.ChainLookup` (:func:`with_ground_bound`, onc
 flight): the covering grid is chosen from the points' arithmetic, then four corner
 gathers, not four per grid of the chain; the same heights bitwise.
 
-Measured by ``benchmarks/bench_terrain.py`` (10^4 members in one chunk, dt 60 s,
-21 rounds): the terrain chunk 1.03-1.19x the flat one per member-step (median 1.11,
-sixteen runs, 2026-12-17 06:03-06:10 UTC, load 1-1.7), both ~20 % faster than with
-block-wise phases; 1.233x for the tiered one-pass loop with the unrolled search. The
-probes behind each change, and what was tried and dropped, are in
+Measured by ``benchmarks/bench_terrain.py`` (10^4 members in one chunk, dt 60 s, 21
+rounds a process, 5 processes in each threading mode, 2026-12-17 10:31-10:35 UTC): the
+terrain chunk 1.083x the flat one per member-step with XLA's default threading, 1.070x
+with one thread per kernel (medians of the rounds' ratios; 1.076-1.098 and 1.062-1.073
+per process). The probes behind each change, and what was tried and dropped, are in
 ``benchmarks/HISTORY.md`` (issue 10).
 """
 

@@ -568,7 +568,8 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
     conditional; the test also counts the steps flown, so a flight meets simulate's step
     bound at the same step. Those M (a padded static buffer; none under ``2 * COMPACT_FRACTION``)
     are gathered, finished on their own (on a terrain both passes again, the second in
-    blocks of :data:`_TAIL_SECOND_PASS_STEPS`) and scattered back. A trajectory or a fixed-length loop is the plain vmap.
+    blocks of :data:`_TAIL_SECOND_PASS_STEPS`) and scattered back. A trajectory or a
+    fixed-length loop is the plain vmap.
     """
     if cfg.save_every > 0 or not cfg.early_exit:
         return jax.vmap(lambda p: simulate(p, env, cfg))(params)
