@@ -112,19 +112,14 @@ class Terrain(eqx.Module):
 
     def __call__(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> Array:
         """Height [m] at the point(s) (any broadcastable shapes; jit- and vmap-able)."""
-        lat = jnp.asarray(lat_deg)
-        lon = jnp.asarray(lon_deg)
-        dtype = jnp.result_type(lat, lon, float)
-        lat, lon = lat.astype(dtype), lon.astype(dtype)
-        if lat.ndim or lon.ndim:  # one point at a time, vmapped
-            lat, lon = jnp.broadcast_arrays(lat, lon)
-            flat = jax.vmap(self.__call__)(lat.ravel(), lon.ravel())
-            return flat.reshape(lat.shape)
+        return _pointwise(self._height, lat_deg, lon_deg)
+
+    def _height(self, lat: Array, lon: Array) -> Array:
         val, ok = self._lookup(lat, lon)
         if self.fallback is not None:
             other = self.fallback(lat, lon)
         else:
-            other = jnp.asarray(self.outside_m, dtype)
+            other = jnp.asarray(self.outside_m, lat.dtype)
         return jnp.where(ok, val, other)
 
     def covers(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> np.ndarray:
@@ -173,6 +168,18 @@ class Terrain(eqx.Module):
         else:
             text += f"; outside: {self.outside_m:g} m"
         return text
+
+
+def _pointwise(height: Any, lat_deg: ArrayLike, lon_deg: ArrayLike) -> Array:
+    """``height(lat, lon)`` [m] of scalar points in their common float dtype, on points of
+    any broadcastable shapes (one point at a time, vmapped)."""
+    lat, lon = jnp.asarray(lat_deg), jnp.asarray(lon_deg)
+    dtype = jnp.result_type(lat, lon, float)
+    lat, lon = lat.astype(dtype), lon.astype(dtype)
+    if lat.ndim or lon.ndim:
+        lat, lon = jnp.broadcast_arrays(lat, lon)
+        return jax.vmap(height)(lat.ravel(), lon.ravel()).reshape(lat.shape)
+    return height(lat, lon)
 
 
 def _cell(
@@ -227,13 +234,10 @@ class ChainLookup(eqx.Module):
 
     def __call__(self, lat_deg: ArrayLike, lon_deg: ArrayLike) -> Array:
         """Height [m] at the point(s), as the chain's ``Terrain.__call__``."""
-        lat = jnp.asarray(lat_deg)
-        lon = jnp.asarray(lon_deg)
-        dtype = jnp.result_type(lat, lon, float)
-        lat, lon = lat.astype(dtype), lon.astype(dtype)
-        if lat.ndim or lon.ndim:  # one point at a time, vmapped
-            lat, lon = jnp.broadcast_arrays(lat, lon)
-            return jax.vmap(self.__call__)(lat.ravel(), lon.ravel()).reshape(lat.shape)
+        return _pointwise(self._height, lat_deg, lon_deg)
+
+    def _height(self, lat: Array, lon: Array) -> Array:
+        dtype = lat.dtype
         pick: tuple[Array, ...] | None = None  # from the last grid to the first
         every = zip(self.grids, self.offsets, self.shapes, self.global_lon, strict=True)
         for grid, off, (n, m), wraps in list(every)[::-1]:
