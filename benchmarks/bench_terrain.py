@@ -25,7 +25,7 @@ to the next (buffer layout, scheduling), so the headline is the median over the
 processes of the rounds' ratio, per mode.
 
     python benchmarks/bench_terrain.py [--members 10000] [--repeats 21] [--processes 3]
-                                       [--threads both|default|one]
+                                       [--threads both|default|one_thread]
 
 Issue 10's target: the terrain lookup costs at most 10 % of the step (ratio <= 1.10).
 Writes ``benchmarks/results/bench_terrain.json``.
@@ -77,7 +77,10 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if args.child:
         if os.environ.get("_BENCH_TERRAIN_PIN") and hasattr(os, "sched_setaffinity"):
-            os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})  # before jax starts
+            try:  # before jax starts its threads
+                os.sched_setaffinity(0, {max(os.sched_getaffinity(0))})
+            except OSError as err:
+                print(f"not pinned to one CPU: {err}", file=sys.stderr)
         print("RESULT " + json.dumps(measure(args.members, args.repeats)))
         return 0
     modes = list(MODES) if args.threads == "both" else [args.threads]
@@ -86,12 +89,18 @@ def main(argv: list[str] | None = None) -> int:
     for i in range(args.processes):
         for mode in modes if i % 2 == 0 else modes[::-1]:
             env = os.environ.copy()
+            # The caller's XLA_FLAGS are kept (both modes), the mode's appended.
             env["XLA_FLAGS"] = f"{env.get('XLA_FLAGS', '')} {MODES[mode]}".strip()
+            env.pop("_BENCH_TERRAIN_PIN", None)
             if mode == "one_thread":
                 env["_BENCH_TERRAIN_PIN"] = "1"
             cmd = [sys.executable, __file__, "--child", "--members", str(args.members)]
             cmd += ["--repeats", str(args.repeats)]
-            proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
+            try:
+                proc = subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=1800)
+            except subprocess.TimeoutExpired:
+                print(f"measurement {i + 1} ({mode}) ran past 30 min", file=sys.stderr)
+                return 1
             line = [x for x in proc.stdout.splitlines() if x.startswith("RESULT ")]
             if proc.returncode != 0 or not line:
                 print(proc.stdout + proc.stderr, file=sys.stderr)
@@ -165,9 +174,9 @@ def measure(members: int, repeats: int) -> dict:
     from habjax.winds.cusf_dat import read_cusf_dat
 
     load_start = os.getloadavg()
-    tmp = Path(tempfile.mkdtemp())
     orog = load_terrain(DATA / "gfs-grib2" / "gfs.grb")
-    dem = load_terrain(write_geotiff(tmp / "jacksboro.tif", jacksboro()), fallback=orog)
+    with tempfile.TemporaryDirectory() as tmp:  # the DEM is read into memory
+        dem = load_terrain(write_geotiff(Path(tmp) / "jacksboro.tif", jacksboro()), fallback=orog)
     wind = read_cusf_dat(DATA / "gfs-2026050118z")
     flight = Flight(ascent_rate_m_s=5.0, burst_altitude_m=12000.0, descent_rate_m_s=5.0)
     launch = Launch(36.5182, -85.9135, 300.0, "2026-05-01T18:00:00Z")

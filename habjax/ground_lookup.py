@@ -169,7 +169,11 @@ def with_ground_bound(env: Env) -> Env:
     """The engine's env for one flight (once, outside the time loop; unbatched under
     vmap): the ground's :class:`GroundBound`, so the step looks the ground up only near
     it, and a void-free DEM chain as one :class:`~habjax.terrain.grid.ChainLookup` (the
-    same heights, four corner gathers a point instead of four per grid)."""
+    same heights, four corner gathers a point instead of four per grid). Run it on the
+    env as built (its ``ground_fn`` the :class:`~habjax.terrain.Terrain` chain): an env
+    whose bound is set is returned as it is, and a ChainLookup has no bound of its own.
+    A chain with a void anywhere (an SRTM window with voids, the off-DEM placeholder)
+    keeps the per-grid lookup."""
     from habjax.terrain.grid import chain_lookup
 
     if env.ground_fn is not None and env.ground_bound is None:

@@ -580,7 +580,9 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
     flying = jax.vmap(lambda s, p: (s.phase < LANDED) & (s.t_s < p.max_flight_time_s))
 
     def loop(s: State, p: Params, k: Array, ps: Pass, more: Any) -> tuple[State, Array]:
-        bound = ps.n_blocks * ps.units  # simulate's step bound, counted in units flown
+        # simulate's step bound, in units flown (the second pass's: n_steps land blocks of
+        # 3-4 steps, never reached before the time bound ends every member).
+        bound = ps.n_blocks * ps.units
 
         def run(c: tuple[State, Array]) -> tuple[State, Array]:
             e = ps.env_of(flying(c[0], p), c[0].lat_deg, c[0].lon_deg)

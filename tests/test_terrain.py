@@ -176,7 +176,8 @@ def test_chain_lookup_is_the_chain_bitwise(dem_dir, jb, gfs_orog):
     heights in one array, the covering grid chosen before four corner gathers, not four
     per grid) gives the Terrain chain's heights bitwise, in float64 and float32: inside
     the DEMs, on their edges and nodes, a few ulps outside them, in the fallback (the
-    global orog, across its seam and at the poles) and outside every grid. A chain with
+    global orog, across its seam and at the poles), outside every grid, and at NaN or
+    infinite coordinates (``outside_m``, as the chain). A chain with
     voids, or one that ends on another function, keeps its own lookup (None)."""
     import jax
 
@@ -195,8 +196,10 @@ def test_chain_lookup_is_the_chain_bitwise(dem_dir, jb, gfs_orog):
         one = chain_lookup(t)
         assert isinstance(one, ChainLookup)
         s, w, n, e = t.bounds
-        edge_lat = [s, n, s, n, 0.5 * (s + n), 90.0, -90.0, 45.0, 45.0]
+        # ... and points no grid has: NaN and infinite coordinates (a diverged member).
+        edge_lat = [s, n, s, n, 0.5 * (s + n), 90.0, -90.0, 45.0, 45.0, 45.0, np.nan, 45.0]
         edge_lon = [w, e, e, w, np.nextafter(w, -180.0), 0.0, 10.0, -1e-9, 359.9999]
+        edge_lon += [np.nan, 10.0, np.inf]
         node_lat = s + float(t.dlat_deg) * rng.integers(0, t.shape[0], 50)
         node_lon = w + float(t.dlon_deg) * rng.integers(0, t.shape[1], 50)
         lat = np.r_[
@@ -210,6 +213,7 @@ def test_chain_lookup_is_the_chain_bitwise(dem_dir, jb, gfs_orog):
             want = jax.jit(jax.vmap(t))(a, b)
             got = jax.jit(jax.vmap(one))(a, b)
             assert got.dtype == want.dtype == dtype
+            assert not np.any(np.isnan(np.asarray(want)))  # outside_m where no grid has it
             np.testing.assert_array_equal(np.asarray(got), np.asarray(want), t.name)
     assert float(alone(jnp.asarray(0.0), jnp.asarray(0.0))) == -5.0
     voids = load_terrain(

@@ -66,7 +66,8 @@ class Terrain(eqx.Module):
         global_lon: the grid wraps in longitude (the last column joins the first).
         void_free: the heights have no void (NaN), as :func:`terrain_from_grid` found
             them (False, the default, when unknown): the engine may then read the chain
-            as one :class:`ChainLookup`.
+            as one :class:`ChainLookup`. Static, so a window with voids and one without
+            (same shape) compile apart (the two lookups); windows alike share one.
     """
 
     heights_m: Array
@@ -254,7 +255,9 @@ class ChainLookup(eqx.Module):
         h00, h01 = h[k0].astype(dtype), h[k1].astype(dtype)
         h10, h11 = h[k0 + row].astype(dtype), h[k1 + row].astype(dtype)
         val = _bilinear(h00, h01, h10, h11, fx, fy)
-        return jnp.where(covered, val, jnp.asarray(self.outside_m, dtype))
+        # A NaN or infinite longitude is "inside" a global grid and gives NaN: the
+        # chain falls through every grid to outside_m, so does this.
+        return jnp.where(covered & ~jnp.isnan(val), val, jnp.asarray(self.outside_m, dtype))
 
 
 def chain_lookup(ground_fn: object) -> ChainLookup | None:
