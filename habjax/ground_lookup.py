@@ -44,9 +44,9 @@ flight): the covering grid is chosen from the points' arithmetic, then four corn
 gathers, not four per grid of the chain; the same heights bitwise.
 
 Measured by ``benchmarks/bench_terrain.py`` (10^4 members in one chunk, dt 60 s, 21
-rounds a process, 5 processes in each threading mode, 2026-12-17 10:31-10:35 UTC): the
-terrain chunk 1.083x the flat one per member-step with XLA's default threading, 1.070x
-with one thread per kernel (medians of the rounds' ratios; 1.076-1.098 and 1.062-1.073
+rounds a process, 5 processes in each threading mode, 2026-12-17 11:09-11:14 UTC): the
+terrain chunk 1.084x the flat one per member-step with XLA's default threading, 1.066x
+with one thread per kernel (medians of the rounds' ratios; 1.042-1.114 and 1.061-1.072
 per process). The probes behind each change, and what was tried and dropped, are in
 ``benchmarks/HISTORY.md`` (issue 10).
 """
