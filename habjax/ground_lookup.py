@@ -172,8 +172,9 @@ def with_ground_bound(env: Env) -> Env:
     same heights, four corner gathers a point instead of four per grid). Run it on the
     env as built (its ``ground_fn`` the :class:`~habjax.terrain.Terrain` chain): an env
     whose bound is set is returned as it is, and a ChainLookup has no bound of its own.
-    A chain with a void anywhere (an SRTM window with voids, the off-DEM placeholder)
-    keeps the per-grid lookup."""
+    A chain with a void in any grid (an SRTM window with voids, the all-void placeholder
+    of a flight off the DEM) is left as it is: a void needs its own grid's corners
+    before the fallback answers, so it keeps the per-grid lookup (README, Not yet)."""
     from habjax.terrain.grid import chain_lookup
 
     if env.ground_fn is not None and env.ground_bound is None:

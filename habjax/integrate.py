@@ -448,27 +448,23 @@ class Pass(NamedTuple):
     n_blocks: int
 
 
-def _land_unit(
-    s: State, params: Params, env: Env, cfg: Config, k: int = _SECOND_PASS_STEPS
-) -> State:
-    return land_block(_step, s, params, env, cfg, k)
-
-
-def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
-    """The early-exit loop's passes (:class:`Pass`).
+def _passes(
+    env: Env, cfg: Config, vehicle: object, land_steps: int = _SECOND_PASS_STEPS
+) -> list[Pass]:
+    """The early-exit loop's passes (:class:`Pass`) on ``env`` as
+    :func:`~habjax.ground_lookup.with_ground_bound` prepared it.
 
     On a :class:`~habjax.terrain.Terrain` chain and a constant-rate vehicle, two. The
     first looks no ground up: a member in descent whose step could end at or below the
     highest ground of its block's :class:`~habjax.ground_lookup.HoldBox` waits, phase
-    ``HELD``, at that step's start. The second flies the waiting members on in short
-    blocks, all near their ground at once, and looks the ground up after each
+    ``HELD``, at that step's start. The second flies the waiting members on in blocks of
+    ``land_steps``, all near their ground at once, and looks the ground up after each
     (:func:`~habjax.ground_lookup.land_block`). Each member's steps are the same
     arithmetic as one pass with a lookup at every step (a member above the bound
     cannot land), so landings are bit-identical, and the long part of the flight has
     no lookup and no landing logic: the flat ground's step. Otherwise one pass, the
     ground's bounds (if any) cutting the lookups."""
     n_blocks = -(-cfg.n_steps // _BLOCK_STEPS)
-    env = with_ground_bound(env)
     bound = env.ground_bound
     if bound is None or not isinstance(vehicle, Rates):
         return [Pass(lambda *_: env, _start_block, step, _BLOCK_STEPS, n_blocks)]
@@ -481,9 +477,10 @@ def _passes(env: Env, cfg: Config, vehicle: object) -> list[Pass]:
         return dataclasses.replace(plain, hold_bound=box)
 
     free = dataclasses.replace(plain, hold_bound=NoLookup())
+    land = lambda s, p, e, c: land_block(_step, s, p, e, c, land_steps)
     return [
         Pass(first, _start_block, step, _BLOCK_STEPS, n_blocks),
-        Pass(lambda *_: free, _start_block, _land_unit, 1, cfg.n_steps),
+        Pass(lambda *_: free, _start_block, land, 1, cfg.n_steps),
     ]
 
 
@@ -611,9 +608,8 @@ def simulate_batch(params: Params, env: Env, cfg: Config) -> FlightResult:
         idx = jnp.nonzero(flying(state, params), size=m, fill_value=n)[0]
         take = lambda a: a[jnp.minimum(idx, n - 1)]  # padding: a copy of the last member
         sub, sub_params = jax.tree.map(take, state), jax.tree.map(take, params)
-        tail = lambda s, p, e, c: _land_unit(s, p, e, c, _TAIL_SECOND_PASS_STEPS)
-        for ps, k in zip(passes, flown, strict=True):
-            ps = ps._replace(unit=tail) if ps.unit is _land_unit else ps
+        tail = _passes(env, cfg, params.vehicle, _TAIL_SECOND_PASS_STEPS)
+        for ps, k in zip(tail, flown, strict=True):
             sub, _ = loop(_release(sub), sub_params, k, ps, jnp.any)
         state = jax.tree.map(lambda a, x: a.at[idx].set(x, mode="drop"), state, sub)
     finish = lambda s, p: _result(settle_landing(s, p, env, cfg), p, None)
